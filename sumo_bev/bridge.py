@@ -1,0 +1,186 @@
+"""The libsumo session: start/reload SUMO, query every vehicle's pose, place the ego.
+
+libsumo runs one simulation per process (a second ``start`` silently replaces the first),
+so a process holds at most one open :class:`SumoBridge`; parallel environments are
+separate processes (gymnasium's AsyncVectorEnv). Poses come out in sumo_bev's world
+conventions (vehicle centre, yaw in radians; see geometry.py).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .config import EnvConfig
+from .geometry import centre_from_front, front_from_centre, sumo_angle_from_yaw, yaw_from_sumo_angle
+from .raster import Boxes
+from .scenario import Scenario, cache_dir, sumo_binary
+from .traffic import vtypes_xml
+
+EGO_ID = "ego"
+_active: "SumoBridge | None" = None  # the bridge that owns this process's libsumo
+
+
+class SimulationError(RuntimeError):
+    """SUMO refused a command; the message says which and why."""
+
+
+def _write_atomic(path: Path, text: str):
+    if path.is_file() and path.read_text() == text:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+class SumoBridge:
+    """One libsumo simulation of a scenario."""
+
+    def __init__(self, scenario: Scenario, cfg: EnvConfig):
+        import libsumo
+
+        self.traci = libsumo
+        self.scenario = scenario
+        self.cfg = cfg
+        xml = "<additional>\n" + vtypes_xml(cfg.traffic, "    ", cfg.ego.length_m, cfg.ego.width_m) + "\n</additional>\n"
+        key = hashlib.sha1(xml.encode()).hexdigest()[:12]
+        self.vtypes_file = cache_dir() / "vtypes" / f"vtypes-{key}.add.xml"
+        _write_atomic(self.vtypes_file, xml)
+        self._sizes: dict[str, tuple[float, float]] = {}
+        self.running = False
+
+    def sumo_args(self, seed: int) -> list[str]:
+        c = self.cfg.sim
+        args = [sumo_binary("sumo"), "-n", str(self.scenario.net_file), "-a", str(self.vtypes_file),
+                "--step-length", f"{c.step_length}", "--seed", str(int(seed)), "--begin", "0",
+                "--no-step-log", "true", "--no-warnings", "true", "--xml-validation", "never",
+                "--collision.action", "warn", "--collision.check-junctions", "true",
+                "--collision.mingap-factor", "0", "--time-to-teleport", f"{c.time_to_teleport}",
+                "--default.action-step-length", f"{c.step_length}", "--quit-on-end", "false"]
+        if c.lateral_resolution > 0:
+            args += ["--lateral-resolution", f"{c.lateral_resolution}"]
+        return args + list(c.extra_args)
+
+    def start(self, seed: int):
+        """(Re)start the simulation with `seed`; takes over this process's libsumo."""
+        global _active
+        if _active is not None and _active is not self and _active.running:
+            raise SimulationError("libsumo runs one simulation per process and another sumo_bev environment in this "
+                                  "process is open: close it first, or run environments in separate processes "
+                                  "(gymnasium.vector.AsyncVectorEnv)")
+        args = self.sumo_args(seed)
+        try:
+            if self.running:
+                self.traci.load(args[1:])
+            else:
+                self.traci.start(args)
+        except Exception as e:  # libsumo raises TraCIException / FatalTraCIError
+            self.running = False
+            raise SimulationError(f"SUMO failed to start on {self.scenario.net_file}: {e}") from None
+        self.running = True
+        _active = self
+        self._sizes.clear()
+
+    def close(self):
+        global _active
+        if self.running:
+            try:
+                self.traci.close()
+            except Exception:
+                pass
+            self.running = False
+        if _active is self:
+            _active = None
+
+    # ---- queries ------------------------------------------------------------------
+    def step(self):
+        """One simulation step; then remove background vehicles that crashed into each other.
+
+        SUMO's own ``--collision.action remove`` is not used: removing the moveToXY ego
+        that way crashed libsumo 1.28 (segfault) with the sublane model. Crashes that
+        involve the ego are left alone; the ego's collisions are judged by events.py.
+        """
+        t = self.traci
+        t.simulationStep()
+        crashes = t.simulation.getCollisions()
+        if crashes:
+            gone = set()
+            for c in crashes:
+                if EGO_ID in (c.collider, c.victim):
+                    continue
+                for vid in (c.collider, c.victim):
+                    if vid not in gone:
+                        gone.add(vid)
+                        try:
+                            t.vehicle.remove(vid)
+                        except Exception:
+                            pass
+
+    def time(self) -> float:
+        return self.traci.simulation.getTime()
+
+    def vehicle_ids(self) -> list[str]:
+        return list(self.traci.vehicle.getIDList())
+
+    def others(self, ids: list[str]) -> tuple[list[str], Boxes]:
+        """Ids and centre poses of every vehicle but the ego."""
+        v = self.traci.vehicle
+        others = [i for i in ids if i != EGO_ID]
+        n = len(others)
+        if n == 0:
+            return others, Boxes.empty()
+        pos = np.array([v.getPosition(i) for i in others], dtype=np.float64)
+        yaw = yaw_from_sumo_angle([v.getAngle(i) for i in others])
+        sizes = self._sizes
+        for i in others:
+            if i not in sizes:
+                sizes[i] = (v.getLength(i), v.getWidth(i))
+        lw = np.array([sizes[i] for i in others], dtype=np.float64)
+        if len(sizes) > 4 * n + 256:  # forget vehicles that left
+            keep = set(others)
+            for k in [k for k in sizes if k not in keep]:
+                del sizes[k]
+        centre = centre_from_front(pos, yaw, lw[:, 0])
+        return others, Boxes(np.column_stack([centre, yaw]), lw[:, 0], lw[:, 1])
+
+    def tls_states(self) -> dict[str, str]:
+        tl = self.traci.trafficlight
+        return {t: tl.getRedYellowGreenState(t) for t in self.scenario_tls}
+
+    @property
+    def scenario_tls(self) -> list[str]:
+        return list(self.traci.trafficlight.getIDList())
+
+    # ---- ego ------------------------------------------------------------------------
+    def add_ego(self, route_edges: list[str], lane_index: int, pos: float, speed: float):
+        v = self.traci.vehicle
+        try:
+            self.traci.route.add("ego_route", route_edges)
+            v.add(EGO_ID, "ego_route", typeID="ego_type", depart="now", departLane=str(lane_index),
+                  departPos=f"{pos:.2f}", departSpeed=f"{speed:.2f}")
+            v.setSpeedMode(EGO_ID, 0)
+            v.setLaneChangeMode(EGO_ID, 0)
+        except Exception as e:
+            raise SimulationError(f"SUMO refused the ego on route {route_edges}: {e}") from None
+
+    def ego_in_sim(self, ids: list[str]) -> bool:
+        return EGO_ID in ids
+
+    def place_ego(self, pose, speed: float, length: float):
+        """Put the ego exactly at `pose` (centre, world frame) for the next step (moveToXY, keepRoute=2)."""
+        front = front_from_centre(np.asarray(pose[:2]), float(pose[2]), length)
+        v = self.traci.vehicle
+        v.moveToXY(EGO_ID, "", -1, float(front[0]), float(front[1]), sumo_angle_from_yaw(float(pose[2])), 2)
+        v.setPreviousSpeed(EGO_ID, float(speed))
+
+    def remove_near(self, xy, radius: float, ids: list[str], boxes: Boxes):
+        """Remove background vehicles within `radius` m of world point xy (to make room for the ego)."""
+        d2 = (boxes.poses[:, 0] - xy[0]) ** 2 + (boxes.poses[:, 1] - xy[1]) ** 2 if len(boxes) else np.zeros(0)
+        for i in np.nonzero(d2 < radius * radius)[0]:
+            try:
+                self.traci.vehicle.remove(ids[i])
+            except Exception:
+                pass

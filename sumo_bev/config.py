@@ -1,0 +1,327 @@
+"""Typed configuration: dataclasses filled from YAML (``yaml.safe_load``) or keyword overrides.
+
+Every field is validated on load; a bad value raises :class:`ConfigError` naming the
+field by its dotted path (``bev.height``) and, for files, the file.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+
+class ConfigError(ValueError):
+    """A configuration value or file is invalid; the message names the field or file."""
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value, tp, where: str):
+    """Check/convert `value` to annotation `tp`; raise ConfigError naming `where`."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(value, a, where)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(errors[0] if errors else f"{where}: invalid value {value!r}")
+    if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {type(value).__name__} {value!r}")
+        return from_dict(tp, value, where)
+    if origin in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {type(value).__name__} {value!r}")
+        inner = args[0] if args else typing.Any
+        out = [_coerce(v, inner, f"{where}[{i}]") for i, v in enumerate(value)]
+        return out if origin is list else tuple(out)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {type(value).__name__} {value!r}")
+        return dict(value)
+    if tp is typing.Any:
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, (str, os.PathLike)):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return str(value)
+    if isinstance(tp, type) and not isinstance(value, tp):
+        raise ConfigError(f"{where}: expected {_type_name(tp)}, got {value!r}")
+    return value
+
+
+def from_dict(cls, data: dict, where: str = ""):
+    """Build dataclass `cls` from a mapping; unknown keys and bad types raise ConfigError."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or cls.__name__}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        name = ".".join(p for p in (where, str(unknown[0])) if p)
+        raise ConfigError(f"unknown field '{name}' (known: {', '.join(sorted(fields))})")
+    kwargs = {}
+    for k, v in data.items():
+        kwargs[k] = _coerce(v, hints[k], f"{where}.{k}" if where else k)
+    obj = cls(**kwargs)
+    check = getattr(obj, "validate", None)
+    if check is not None:
+        check(where)
+    return obj
+
+
+def merge(obj, overrides: dict, where: str = ""):
+    """A copy of dataclass `obj` with nested `overrides` applied (validated like from_dict)."""
+    data = to_dict(obj)
+
+    def deep(base, upd, path):
+        for k, v in upd.items():
+            if isinstance(v, dict) and isinstance(base.get(k), dict):
+                deep(base[k], v, f"{path}.{k}" if path else k)
+            else:
+                base[k] = v
+        return base
+
+    return from_dict(type(obj), deep(data, dict(overrides), where), where)
+
+
+def to_dict(obj) -> dict:
+    """Plain-data dict of a (nested) dataclass, suitable for YAML/JSON."""
+    return dataclasses.asdict(obj)
+
+
+def load_yaml(path) -> dict:
+    """Read a YAML mapping with safe_load; errors name the file."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file not found: {p}")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{p}: malformed YAML: {e}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: expected a mapping at top level, got {type(data).__name__}")
+    return data
+
+
+def write_yaml(obj, path) -> None:
+    """Write a dataclass (or dict) as YAML atomically (temp file + rename)."""
+    data = to_dict(obj) if dataclasses.is_dataclass(obj) else obj
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
+    os.replace(tmp, p)
+
+
+def _need(cond: bool, where: str, name: str, msg: str):
+    if not cond:
+        raise ConfigError(f"{where + '.' if where else ''}{name}: {msg}")
+
+
+# --------------------------------------------------------------------------------------
+# Environment configuration
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class BEVConfig:
+    """Bird's-eye-view raster, ego-centred and heading up (DESIGN.md §2)."""
+
+    height: int = 64
+    """Rows (pixels)."""
+    width: int = 64
+    """Columns (pixels)."""
+    ahead_m: float = 37.5
+    """Metres covered in front of the ego centre (top rows)."""
+    behind_m: float = 12.5
+    """Metres covered behind the ego centre."""
+    side_m: float = 25.0
+    """Metres covered to each side of the ego centre."""
+    history_s: float = 1.5
+    """Motion history drawn in the *_history channels, seconds."""
+    history_stride: int = 3
+    """Simulation steps between drawn history frames (3 steps = 0.3 s at 0.1 s steps)."""
+
+    @property
+    def metres_per_pixel(self) -> float:
+        return (self.ahead_m + self.behind_m) / self.height
+
+    def validate(self, where=""):
+        _need(self.height >= 8 and self.width >= 8, where, "height/width", "must be >= 8 pixels")
+        _need(self.ahead_m > 0 and self.behind_m >= 0 and self.side_m > 0, where, "ahead_m/behind_m/side_m", "extents must be positive")
+        mpp_w = 2 * self.side_m / self.width
+        _need(abs(mpp_w - self.metres_per_pixel) < 1e-6 * max(1.0, mpp_w), where, "side_m",
+              f"pixels must be square: (ahead_m+behind_m)/height = {self.metres_per_pixel:.5f} m but 2*side_m/width = {mpp_w:.5f} m")
+        _need(self.history_s >= 0, where, "history_s", "must be >= 0")
+        _need(self.history_stride >= 1, where, "history_stride", "must be >= 1")
+
+
+@dataclass
+class EgoConfig:
+    """Ego vehicle: kinematic bicycle model and the action mapping (SI units)."""
+
+    length_m: float = 4.5
+    width_m: float = 1.8
+    wheelbase_m: float = 2.7
+    max_steer_deg: float = 70.0
+    """Wheel angle at steering command 1.0 (CARLA's default car: 70 deg)."""
+    max_accel: float = 3.0
+    """m/s^2 at throttle 1.0 (an action of +0.3 gives 0.9 m/s^2)."""
+    max_brake: float = 8.0
+    """m/s^2 of deceleration at brake 1.0 (an action of -0.3 gives -2.4 m/s^2)."""
+    coast_decel: float = 0.1
+    """m/s^2 of rolling resistance when neither throttle nor brake is applied."""
+    max_speed: float = 20.0
+    """m/s, hard cap of the model."""
+    initial_speed: float = 0.0
+    """m/s at the start of an episode."""
+    accel_levels: list[float] = field(default_factory=lambda: [-0.3, 0.0, 0.3])
+    """Discrete acceleration commands (negative = brake fraction, positive = throttle fraction)."""
+    steer_levels: list[float] = field(default_factory=lambda: [-0.15, 0.0, 0.15])
+    """Discrete steering commands (fraction of max wheel angle, positive = left) for control='full'."""
+    tracker_lookahead_s: float = 0.8
+    """Pure-pursuit look-ahead time for control='speed' (distance = max(min, v*t))."""
+    tracker_lookahead_min_m: float = 4.0
+
+    def validate(self, where=""):
+        for n in ("length_m", "width_m", "wheelbase_m", "max_steer_deg", "max_accel", "max_brake", "max_speed"):
+            _need(getattr(self, n) > 0, where, n, "must be > 0")
+        _need(self.coast_decel >= 0, where, "coast_decel", "must be >= 0")
+        _need(0 <= self.initial_speed <= self.max_speed, where, "initial_speed", "must be in [0, max_speed]")
+        _need(len(self.accel_levels) >= 1 and all(-1 <= a <= 1 for a in self.accel_levels), where, "accel_levels", "needs values in [-1, 1]")
+        _need(len(self.steer_levels) >= 1 and all(-1 <= a <= 1 for a in self.steer_levels), where, "steer_levels", "needs values in [-1, 1]")
+
+
+@dataclass
+class RewardConfig:
+    """Reward weights (paper §V-B). Every term is also reported in ``info['reward_terms']``."""
+
+    collision: float = -200.0
+    """Added once when the ego collides (the episode ends)."""
+    speed_weight: float = 1.0
+    """Speed term = speed_weight * speed (m/s) ..."""
+    target_speed: float = 10.0
+    """... up to this speed (m/s); above it the term is capped and `overspeed` is added."""
+    overspeed: float = -10.0
+    off_route: float = -1.0
+    """Added each step the ego centre is farther than `off_route_distance` from the route."""
+    off_route_distance: float = 2.5
+    steer: float = -0.5
+    """Times steering command^2 (command = fraction of max wheel angle)."""
+    lateral_accel: float = -0.2
+    """Times |lateral acceleration| (m/s^2)."""
+    red_light: float = -10.0
+    """Added per red stop line crossed (the episode goes on)."""
+    time: float = -0.1
+    """Added every step."""
+    off_road: float = -200.0
+    """Added when the ego centre leaves the drivable area (episode ends). Not in the paper:
+    CARLA's kerbs keep a car on the map, SUMO does not, so leaving is treated like a crash."""
+    goal: float = 0.0
+    """Added when the goal is reached (the paper has no goal bonus)."""
+
+
+@dataclass
+class TrafficConfig:
+    """Background traffic."""
+
+    vehicles: int = 100
+    """Number of background vehicles kept in the network (running + waiting to enter)."""
+    aggressive: float = 0.2
+    """Share of background vehicles that run red lights and may ignore foes, [0, 1]."""
+    ignore_foe_prob: float = 0.5
+    """Probability that an aggressive driver ignores a foe with right of way at a junction."""
+    monitor_red: bool = False
+    """Record background vehicles crossing red stop lines (costs ~0.1 ms/step at 100 vehicles)."""
+
+    def validate(self, where=""):
+        _need(self.vehicles >= 0, where, "vehicles", f"must be >= 0, got {self.vehicles}")
+        _need(0.0 <= self.aggressive <= 1.0, where, "aggressive", f"must be in [0, 1], got {self.aggressive}")
+        _need(0.0 <= self.ignore_foe_prob <= 1.0, where, "ignore_foe_prob", f"must be in [0, 1], got {self.ignore_foe_prob}")
+
+
+@dataclass
+class SimConfig:
+    """SUMO options."""
+
+    step_length: float = 0.1
+    """Seconds per simulation step (the ego's control period)."""
+    lateral_resolution: float = 0.8
+    """Sublane resolution in metres so neighbours react to an ego straddling a lane line; 0 disables."""
+    warmup_s: float | None = None
+    """Seconds of traffic before the ego enters; None = the scenario's value."""
+    episode_length_s: float | None = None
+    """Episode time limit; None = the scenario's value."""
+    time_to_teleport: float = 120.0
+    """SUMO's jam teleport time (s); -1 disables."""
+    extra_args: list[str] = field(default_factory=list)
+    """Extra SUMO command-line options."""
+
+    def validate(self, where=""):
+        _need(0 < self.step_length <= 1.0, where, "step_length", "must be in (0, 1] seconds")
+        _need(self.lateral_resolution >= 0, where, "lateral_resolution", "must be >= 0")
+        _need(self.warmup_s is None or self.warmup_s >= 0, where, "warmup_s", "must be >= 0")
+        _need(self.episode_length_s is None or self.episode_length_s > 0, where, "episode_length_s", "must be > 0")
+
+
+@dataclass
+class RenderConfig:
+    """The colour picture returned by render() with render_mode='rgb_array'."""
+
+    bev: BEVConfig = field(default_factory=lambda: BEVConfig(height=384, width=384, ahead_m=60.0, behind_m=36.0, side_m=48.0))
+
+
+@dataclass
+class EnvConfig:
+    """Everything an environment needs besides the scenario."""
+
+    control: str = "full"
+    """'full': 9 actions (acceleration x steering); 'speed': 3 acceleration actions, route tracker steers."""
+    bev: BEVConfig = field(default_factory=BEVConfig)
+    ego: EgoConfig = field(default_factory=EgoConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    goal_tolerance_m: float = 3.0
+    """The goal counts as reached when the ego passes the goal point within this distance of the route."""
+    terminate_off_road: bool = True
+
+    def validate(self, where=""):
+        _need(self.control in ("full", "speed"), where, "control", f"must be 'full' or 'speed', got {self.control!r}")
+        _need(self.goal_tolerance_m > 0, where, "goal_tolerance_m", "must be > 0")

@@ -1,0 +1,264 @@
+"""The gymnasium environment: one ego driven by its own kinematics in SUMO traffic, BEV observations.
+
+Observation: ``Box(0, 255, (11, H, W), uint8)``, channels as in :mod:`sumo_bev.channels`.
+Actions: ``Discrete(9)`` for control='full' (accel x steer, see :func:`sumo_bev.ego.action_table`),
+``Discrete(3)`` for control='speed' (accel only; a pure-pursuit tracker steers along the route).
+Reward: the paper's terms (:class:`sumo_bev.config.RewardConfig`), each reported in
+``info['reward_terms']``; every event is in ``info['events']``.
+Collision, goal and off-road terminate; the time limit truncates; red lights only cost reward.
+
+``reset(options={'vehicles': N, 'aggressive': p})`` changes the traffic for that episode
+(for curricula) without rebuilding the environment.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import gymnasium as gym
+import numpy as np
+
+from .bridge import SimulationError, SumoBridge
+from .channels import CHANNELS, to_rgb
+from .config import ConfigError, EnvConfig, TrafficConfig, merge
+from .ego import EgoState, action_table, pure_pursuit, step_bicycle
+from .events import EventDetector
+from .geometry import Polyline, front_from_centre
+from .netmap import NetMap
+from .raster import BEVRenderer, Boxes
+from .scenario import Scenario, load
+from .traffic import BackgroundTraffic
+
+
+class SumoBEVEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, scenario="intersection5", vehicles: int | None = None, aggressive: float | None = None,
+                 control: str | None = None, seed: int | None = None, render_mode: str | None = None,
+                 config: EnvConfig | None = None, **overrides):
+        cfg = config or EnvConfig()
+        top = dict(overrides)
+        traffic = dict(top.get("traffic") or {})
+        traffic.update({k: v for k, v in (("vehicles", vehicles), ("aggressive", aggressive)) if v is not None})
+        if traffic:
+            top["traffic"] = traffic
+        if control is not None:
+            top["control"] = control
+        self.cfg: EnvConfig = merge(cfg, top) if top else cfg
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.scenario: Scenario = scenario if isinstance(scenario, Scenario) else load(scenario)
+        self.nm = NetMap.load(self.scenario.net_file)
+        c = self.cfg
+        self.dt = c.sim.step_length
+        self.actions = action_table(c.ego, c.control)
+        self.action_space = gym.spaces.Discrete(len(self.actions))
+        self.observation_space = gym.spaces.Box(0, 255, (len(CHANNELS), c.bev.height, c.bev.width), np.uint8)
+        self.renderer = BEVRenderer(c.bev, self.nm)
+        self._render_renderer = None
+        self.bridge = SumoBridge(self.scenario, c)
+        ep = self.scenario.spec.episode
+        self.episode_length_s = c.sim.episode_length_s or ep.length_s
+        self.warmup_s = ep.warmup_s if c.sim.warmup_s is None else c.sim.warmup_s
+        self.max_steps = int(round(self.episode_length_s / self.dt))
+        self.history_steps = int(round(c.bev.history_s / self.dt))
+        self._ages = list(range(self.history_steps, 0, -c.bev.history_stride)) if self.history_steps else []
+        self._active = False
+        self._ended = False
+        self._init_seed = seed
+        self.episode_seed: int | None = None
+        self.traffic_cfg = c.traffic
+
+    # ---- episode ----------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is None and self._init_seed is not None and self.episode_seed is None:
+            seed = self._init_seed
+        super().reset(seed=seed)
+        options = dict(options or {})
+        tc = self.cfg.traffic
+        traffic_over = {k: options.pop(k) for k in ("vehicles", "aggressive") if k in options}
+        if options:
+            raise ValueError(f"unknown reset option(s) {sorted(options)}: known are 'vehicles', 'aggressive'")
+        if traffic_over:
+            try:
+                tc = merge(tc, traffic_over, "options")
+            except ConfigError as e:
+                raise ValueError(str(e)) from None
+        self.traffic_cfg = tc
+        self.episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
+        rng = np.random.default_rng(self.episode_seed)
+        spec = self.scenario.spec
+        self.bridge.start(self.episode_seed)
+        self.traffic = BackgroundTraffic(self.bridge.traci, self.nm, spec.traffic.entries, spec.traffic.exits, tc, rng)
+        self.traffic.fill()
+        self.bridge.step()
+        for _ in range(int(round(self.warmup_s / self.dt))):
+            self.traffic.top_up(self.bridge.vehicle_ids())
+            self.bridge.step()
+        # ego start, goal, route
+        start = spec.ego.starts[int(rng.integers(len(spec.ego.starts)))]
+        goal = spec.ego.goals[int(rng.integers(len(spec.ego.goals)))]
+        edges = self.nm.shortest_route(start.edge, goal.edge)
+        if not edges:
+            raise SimulationError(f"{self.scenario.yaml_path}: no route from start edge {start.edge!r} to goal edge {goal.edge!r}")
+        self.route, lanes = self.nm.route_centreline(edges)
+        self.route_edges = edges
+        start_pos = start.pos + float(rng.uniform(-start.jitter, start.jitter))
+        goal_pos = goal.pos + float(rng.uniform(-goal.jitter, goal.jitter))
+        lane_id = lanes[0]
+        p, yaw = self.nm.edge_point(lane_id, start_pos)
+        self.goal_xy, _ = self.nm.edge_point(lanes[-1], goal_pos)
+        _, goal_s, _ = self.route.project(self.goal_xy)
+        e = self.cfg.ego
+        self.ego = EgoState(float(p[0]), float(p[1]), float(yaw), e.initial_speed)
+        # make room and insert the ego: moveToXY inserts a vehicle that SUMO has not yet departed
+        ids = self.bridge.vehicle_ids()
+        oids, boxes = self.bridge.others(ids)
+        self.bridge.remove_near(p, e.length_m + 8.0, oids, boxes)
+        self.bridge.add_ego(edges, self.nm.lanes[lane_id].index, start_pos, e.initial_speed)
+        self.bridge.place_ego(self.ego.pose, self.ego.speed, e.length_m)
+        self.traffic.top_up(self.bridge.vehicle_ids())
+        self.bridge.step()
+        if not self.bridge.ego_in_sim(self.bridge.vehicle_ids()):
+            raise SimulationError(f"SUMO could not insert the ego on {lane_id} at {start_pos:.1f} m")
+        self.events = EventDetector(self.nm, self.renderer.static, self.route, edges, goal_s,
+                                    self.cfg.goal_tolerance_m, self.cfg.reward.off_route_distance)
+        self._hist_others: deque = deque(maxlen=self.history_steps + 1)
+        self._hist_ego: deque = deque(maxlen=self.history_steps + 1)
+        self._observe()
+        self.steps = 0
+        self._active, self._ended = True, False
+        self.episode_stats = {"red_lights": 0, "collisions": 0}
+        obs = self._render_obs(self.renderer)
+        info = self._info(None, {})
+        return obs, info
+
+    def _observe(self):
+        ids = self.bridge.vehicle_ids()
+        self._ids = ids
+        self.other_ids, self.others = self.bridge.others(ids)
+        self.tls = self.bridge.tls_states() if self.nm.tls_ids else {}
+        self._hist_others.append(self.others)
+        self._hist_ego.append(self.ego.pose)
+
+    def step(self, action):
+        if not self._active:
+            raise RuntimeError("step() called before reset()" if not self._ended else
+                               "step() called after the episode ended: call reset()")
+        a = _as_action(action, self.action_space.n)
+        accel_cmd, steer_cmd = self.actions[a]
+        e = self.cfg.ego
+        if self.cfg.control == "speed":
+            steer_cmd = pure_pursuit(e, self.ego, self.route)
+        before = self.ego
+        after = step_bicycle(e, before, float(accel_cmd), float(steer_cmd), self.dt)
+        self.ego = after
+        tls_before = self.tls
+        ego_removed = False
+        try:
+            self.bridge.place_ego(after.pose, after.speed, e.length_m)
+        except Exception:
+            ego_removed = True  # SUMO dropped the ego (e.g. removed it after a crash); Python state stays the truth
+        self.traffic.top_up(self._ids)
+        self.bridge.step()
+        self._observe()
+        if self.traffic.tc.monitor_red:
+            self.traffic.monitor_red(self._ids, tls_before, self.bridge.time())
+        ev = self.events.detect(after.pose, e.length_m, e.width_m, front_from_centre(before.pose[:2], before.yaw, e.length_m),
+                                front_from_centre(after.pose[:2], after.yaw, e.length_m), self.others, self.other_ids, tls_before)
+        ego_removed = ego_removed or not self.bridge.ego_in_sim(self._ids)
+        self.steps += 1
+        terms = self._reward_terms(after, ev)
+        reward = float(sum(terms.values()))
+        terminated = ev.collision or ev.goal_reached or (ev.off_road and self.cfg.terminate_off_road)
+        truncated = (not terminated) and (self.steps >= self.max_steps or ego_removed)
+        self.episode_stats["red_lights"] += len(ev.red_light_tls)
+        self.episode_stats["collisions"] += int(ev.collision)
+        if terminated or truncated:
+            self._active, self._ended = False, True
+        obs = self._render_obs(self.renderer)
+        info = self._info(ev, terms)
+        info["ego_removed_by_sumo"] = ego_removed
+        return obs, reward, bool(terminated), bool(truncated), info
+
+    def _reward_terms(self, s: EgoState, ev) -> dict:
+        w = self.cfg.reward
+        speed = w.speed_weight * min(s.speed, w.target_speed)
+        if s.speed > w.target_speed:
+            speed += w.overspeed
+        return {
+            "collision": w.collision if ev.collision else 0.0,
+            "speed": speed,
+            "off_route": w.off_route if ev.off_route else 0.0,
+            "steer": w.steer * s.steer ** 2,
+            "lateral_accel": w.lateral_accel * abs(s.lateral_accel),
+            "red_light": w.red_light * len(ev.red_light_tls),
+            "time": w.time,
+            "off_road": w.off_road if ev.off_road else 0.0,
+            "goal": w.goal if ev.goal_reached else 0.0,
+        }
+
+    def _info(self, ev, terms) -> dict:
+        s = self.ego
+        return {
+            "events": ev.as_dict() if ev is not None else {},
+            "reward_terms": dict(terms),
+            "speed": s.speed, "steer": s.steer, "accel": s.accel, "lateral_accel": s.lateral_accel,
+            "ego_pose": s.pose.copy(), "step": getattr(self, "steps", 0), "time_s": getattr(self, "steps", 0) * self.dt,
+            "vehicles": len(self.other_ids), "episode_seed": self.episode_seed, "route_length": self.route.length,
+            "goal_progress": self.events.goal_s,
+            "episode_stats": dict(getattr(self, "episode_stats", {})),
+        }
+
+    # ---- rendering ----------------------------------------------------------------
+    def _history(self):
+        ho, he = self._hist_others, self._hist_ego
+        n = len(ho) - 1  # frames before now
+        others = [ho[-1 - a] for a in self._ages if a <= n]
+        ego = np.array([he[-1 - a] for a in self._ages if a <= n]).reshape(-1, 3)
+        return others, ego
+
+    def _render_obs(self, renderer: BEVRenderer) -> np.ndarray:
+        others_hist, ego_hist = self._history()
+        e = self.cfg.ego
+        return renderer.render(self.ego.pose, (e.length_m, e.width_m), self.others, others_hist, ego_hist,
+                               self.route.points, self.tls)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if not hasattr(self, "ego"):
+            raise RuntimeError("render() called before reset()")
+        if self._render_renderer is None:
+            self._render_renderer = BEVRenderer(self.cfg.render.bev, self.nm)
+        return to_rgb(self._render_obs(self._render_renderer))
+
+    def close(self):
+        self._active = False
+        if getattr(self, "bridge", None) is not None:
+            self.bridge.close()
+
+
+def _as_action(action, n: int) -> int:
+    a = np.asarray(action)
+    if a.shape not in ((), (1,)) or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"action must be an integer in [0, {n}), got {action!r}")
+    v = int(a.reshape(()))
+    if not 0 <= v < n:
+        raise ValueError(f"action {v} is outside the action space Discrete({n})")
+    return v
+
+
+def make(scenario="intersection5", vehicles: int = 100, aggressive: float = 0.2, control: str = "full",
+         seed: int | None = None, render_mode: str | None = None, **overrides) -> SumoBEVEnv:
+    """Create an environment.
+
+    scenario: a shipped name ('roundabout', 'intersection5', 'intersection4') or a path to a
+    scenario YAML. overrides: nested EnvConfig fields by name, e.g. ``bev={'height': 128,
+    'width': 128}``, ``reward={'collision': -100}``, ``sim={'episode_length_s': 30}``.
+    """
+    if isinstance(vehicles, bool) or not isinstance(vehicles, (int, np.integer)):
+        raise ConfigError(f"traffic.vehicles: expected an integer, got {vehicles!r}")
+    return SumoBEVEnv(scenario, vehicles=int(vehicles), aggressive=aggressive, control=control, seed=seed,
+                      render_mode=render_mode, **overrides)

@@ -1,0 +1,108 @@
+"""Ground-truth events of the ego, computed in Python (not from SUMO's reports).
+
+- collision: oriented-bounding-box (separating-axis) test of the ego against every
+  vehicle near it, on lanes and inside junctions alike;
+- red-light crossing: the ego's front-bumper movement segment in a step crosses a
+  signal-controlled stop line while the link toward its next route edge is red;
+- route distance and progress: the ego centre's distance to, and arc length along, the
+  route centre line;
+- goal: progress past the goal point while within `goal_tolerance_m` of the route;
+- off-road: the ego centre is outside the drivable area (lanes and junctions).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .geometry import Polyline, obb_overlap, segments_intersect
+from .netmap import NetMap
+from .raster import Boxes, StaticMap
+
+
+@dataclass
+class Events:
+    collision: bool = False
+    collided_with: list[str] = field(default_factory=list)
+    red_light: bool = False
+    red_light_tls: list[str] = field(default_factory=list)
+    route_distance: float = 0.0
+    off_route: bool = False
+    progress: float = 0.0
+    goal_reached: bool = False
+    off_road: bool = False
+
+    def as_dict(self) -> dict:
+        return {"collision": self.collision, "collided_with": list(self.collided_with), "red_light": self.red_light,
+                "red_light_tls": list(self.red_light_tls), "route_distance": self.route_distance,
+                "off_route": self.off_route, "progress": self.progress, "goal_reached": self.goal_reached,
+                "off_road": self.off_road}
+
+
+def collisions(ego_pose, ego_length: float, ego_width: float, others: Boxes, ids: list[str]) -> list[str]:
+    """Ids of vehicles whose boxes overlap the ego's box."""
+    if len(others) == 0:
+        return []
+    reach = 0.5 * (np.hypot(ego_length, ego_width) + np.hypot(others.length, others.width))
+    d2 = (others.poses[:, 0] - ego_pose[0]) ** 2 + (others.poses[:, 1] - ego_pose[1]) ** 2
+    cand = np.nonzero(d2 <= reach ** 2)[0]
+    if len(cand) == 0:
+        return []
+    hit = obb_overlap(ego_pose, ego_length, ego_width, others.poses[cand], others.length[cand], others.width[cand])
+    return [ids[i] for i in cand[hit]]
+
+
+def red_crossings(nm: NetMap, front_before, front_after, tls_states: dict[str, str], next_edge_of) -> list[str]:
+    """Signals whose red stop line the front bumper crossed moving forward from `front_before` to `front_after`.
+
+    next_edge_of(edge_id) gives the route edge after `edge_id` (None if not on the route);
+    the state of the links toward it decides: the crossing is red when all of them are red.
+    """
+    if len(nm.stop_lanes) == 0:
+        return []
+    p0, p1 = np.asarray(front_before, dtype=np.float64), np.asarray(front_after, dtype=np.float64)
+    move = p1 - p0
+    if not np.any(move):
+        return []
+    hit = segments_intersect(p0, p1, nm.stop_a, nm.stop_b)
+    hit &= (nm.stop_dir @ move) > 0  # moving into the junction, not out of it
+    out = []
+    for i in np.nonzero(hit)[0]:
+        links = nm.links_toward(int(i), next_edge_of(nm.stop_edge[i]))
+        states = [tls_states.get(ln.tls, "") for ln in links]
+        chars = [s[ln.index] for s, ln in zip(states, links) if ln.index < len(s)]
+        if chars and all(c in "rR" for c in chars):
+            out.append(links[0].tls)
+    return out
+
+
+class EventDetector:
+    """Per-episode event detection for one ego on one route."""
+
+    def __init__(self, nm: NetMap, static: StaticMap, route: Polyline, route_edges: list[str], goal_s: float,
+                 goal_tolerance_m: float, off_route_distance: float):
+        self.nm = nm
+        self.static = static
+        self.route = route
+        self.route_edges = route_edges
+        self._next = {e: (route_edges[i + 1] if i + 1 < len(route_edges) else None) for i, e in enumerate(route_edges)}
+        self.goal_s = goal_s
+        self.goal_tol = goal_tolerance_m
+        self.off_route_distance = off_route_distance
+
+    def next_edge(self, edge: str):
+        return self._next.get(edge)
+
+    def detect(self, ego_pose, ego_length, ego_width, front_before, front_after, others: Boxes, other_ids: list[str],
+               tls_states_before: dict[str, str]) -> Events:
+        ev = Events()
+        ev.collided_with = collisions(ego_pose, ego_length, ego_width, others, other_ids)
+        ev.collision = bool(ev.collided_with)
+        ev.red_light_tls = red_crossings(self.nm, front_before, front_after, tls_states_before, self.next_edge)
+        ev.red_light = bool(ev.red_light_tls)
+        d, s, _ = self.route.project(ego_pose[:2])
+        ev.route_distance, ev.progress = d, s
+        ev.off_route = d > self.off_route_distance
+        ev.goal_reached = s >= self.goal_s and d <= self.goal_tol
+        ev.off_road = not self.static.on_road(float(ego_pose[0]), float(ego_pose[1]))
+        return ev

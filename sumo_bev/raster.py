@@ -1,0 +1,247 @@
+"""Ego-centred BEV rasteriser (DESIGN.md §2), in the style of CARLA-Roach's renderer.
+
+The static layers (road, lane lines, lane centres) are pre-rendered once per network in
+world coordinates at half the BEV pixel size; each frame warps the ego's window out of
+that image with one ``cv2.warpAffine`` and draws the dynamic layers (route, vehicles,
+histories, signals) with vectorised corner maths, one ``cv2.fillPoly`` call per time frame.
+
+Pixel convention: pixel (row r, column c) covers [c, c+1) x [r, r+1) in continuous image
+coordinates. The ego centre sits at column ``side_m / mpp`` and row ``ahead_m / mpp``
+(32, 48 for the 64x64 default: the top-left corner of pixel (48, 32)); the ego heads up
+(towards row 0) and its left is towards column 0.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from .channels import CHANNELS, INDEX, TL_CHANNEL
+from .config import BEVConfig
+from .geometry import box_corners
+from .netmap import NetMap
+
+SHIFT = 4  # sub-pixel bits for cv2 drawing
+SCALE = float(1 << SHIFT)
+MAX_STATIC_PIXELS = 60_000_000
+
+
+@dataclass
+class Boxes:
+    """Oriented boxes at one time: centres (N,3) x, y, yaw (world frame) and sizes (N,) in metres."""
+
+    poses: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+
+    @staticmethod
+    def empty() -> "Boxes":
+        return Boxes(np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+
+    def __len__(self):
+        return len(self.poses)
+
+    def near(self, xy, radius: float) -> "Boxes":
+        d2 = (self.poses[:, 0] - xy[0]) ** 2 + (self.poses[:, 1] - xy[1]) ** 2
+        m = d2 < radius * radius
+        return Boxes(self.poses[m], self.length[m], self.width[m])
+
+
+class StaticMap:
+    """Road, lane lines and lane centres of a network, rendered once in world coordinates.
+
+    Image (Hs, Ws, 3) uint8; pixel (v, u) covers world x in [x0 + u*mpp, x0 + (u+1)*mpp),
+    y in (y1 - (v+1)*mpp, y1 - v*mpp] (north up).
+    """
+
+    def __init__(self, nm: NetMap, mpp: float, margin_m: float):
+        xmin, ymin, xmax, ymax = nm.bounds
+        self.x0, self.y1 = xmin - margin_m, ymax + margin_m
+        w = int(math.ceil((xmax - xmin + 2 * margin_m) / mpp))
+        h = int(math.ceil((ymax - ymin + 2 * margin_m) / mpp))
+        if w * h > MAX_STATIC_PIXELS:
+            raise ValueError(f"network {nm.net_file.name} spans {xmax - xmin:.0f} x {ymax - ymin:.0f} m: a {w}x{h} static map at "
+                             f"{mpp:.3f} m/px is too large; use a coarser BEV (fewer pixels per metre)")
+        self.mpp = mpp
+        self.image = np.zeros((h, w, 3), dtype=np.uint8)
+        road = np.zeros((h, w), np.uint8)
+        lines = np.zeros((h, w), np.uint8)
+        centres = np.zeros((h, w), np.uint8)
+        for quad in nm.lane_polygons():
+            cv2.fillConvexPoly(road, self._px(quad), 255, cv2.LINE_AA, SHIFT)
+        for poly in nm.junction_shapes:
+            cv2.fillPoly(road, [self._px(poly)], 255, cv2.LINE_AA, SHIFT)
+        thick = max(1, int(round(0.3 / mpp)))  # ~0.3 m wide lines (>= 1 px)
+        cv2.polylines(lines, [self._px(p) for p in nm.lane_boundaries()], False, 255, thick, cv2.LINE_AA, SHIFT)
+        cv2.polylines(centres, [self._px(p) for p in nm.lane_centres()], False, 255, thick, cv2.LINE_AA, SHIFT)
+        self.image[..., 0], self.image[..., 1], self.image[..., 2] = road, lines, centres
+        self.road = road
+
+    def _px(self, pts) -> np.ndarray:
+        pts = np.asarray(pts, dtype=np.float64)
+        u = (pts[:, 0] - self.x0) / self.mpp - 0.5
+        v = (self.y1 - pts[:, 1]) / self.mpp - 0.5
+        return np.round(np.stack([u, v], -1) * SCALE).astype(np.int32)
+
+    def world_to_continuous(self) -> np.ndarray:
+        """3x3 affine: world (x, y, 1) -> continuous static-image coordinates (u, v, 1)."""
+        return np.array([[1 / self.mpp, 0, -self.x0 / self.mpp], [0, -1 / self.mpp, self.y1 / self.mpp], [0, 0, 1]])
+
+    def on_road(self, x: float, y: float) -> bool:
+        """Whether world point (x, y) lies on the drivable area (lanes or junctions)."""
+        u = int((x - self.x0) / self.mpp)
+        v = int((self.y1 - y) / self.mpp)
+        h, w = self.road.shape
+        return 0 <= u < w and 0 <= v < h and self.road[v, u] >= 128
+
+
+@lru_cache(maxsize=8)
+def static_map(net_file: str, mpp: float, margin_m: float) -> StaticMap:
+    return StaticMap(NetMap.load(net_file), mpp, margin_m)
+
+
+class BEVRenderer:
+    """Renders (11, H, W) uint8 BEV tensors around the ego for one network."""
+
+    def __init__(self, cfg: BEVConfig, nm: NetMap):
+        self.cfg = cfg
+        self.nm = nm
+        self.H, self.W = cfg.height, cfg.width
+        self.mpp = cfg.metres_per_pixel
+        radius = math.hypot(max(cfg.ahead_m, cfg.behind_m), cfg.side_m)
+        self.cull_radius = radius + 8.0  # metres: anything farther cannot touch the window
+        self.static = static_map(str(nm.net_file), self.mpp / 2.0, radius + 5.0)
+        self._w2s = self.static.world_to_continuous()
+        # signal links: stop line + path, flattened for one transform per frame
+        segs, owners = [], []
+        for k, link in enumerate(nm.tls_links):
+            segs.append(link.path)
+            owners.append(k)
+        self._tl_paths = segs
+        self._tl_start = np.array([p[0] for p in segs]).reshape(-1, 2)
+        self._tl_index = {tls: [] for tls in nm.tls_ids}
+        for k, link in enumerate(nm.tls_links):
+            self._tl_index[link.tls].append((k, link.index))
+        stop_of_lane = {ln: i for i, ln in enumerate(nm.stop_lanes)}
+        self._tl_stop = [np.stack([nm.stop_a[stop_of_lane[link.from_lane]], nm.stop_b[stop_of_lane[link.from_lane]]])
+                         for link in nm.tls_links]
+        self.tl_thickness = max(1, int(round(1.0 / self.mpp)))
+        self.route_thickness_m = 3.2
+        self._ego_cache: dict = {}
+
+    # ---- transforms -------------------------------------------------------------
+    def world_to_pixel(self, ego_pose) -> np.ndarray:
+        """2x3 affine: world (x, y) -> continuous BEV pixel coordinates (col, row)."""
+        ex, ey, yaw = float(ego_pose[0]), float(ego_pose[1]), float(ego_pose[2])
+        c, s, m = math.cos(yaw), math.sin(yaw), self.mpp
+        return np.array([[s / m, -c / m, self.cfg.side_m / m + (-s * ex + c * ey) / m],
+                         [-c / m, -s / m, self.cfg.ahead_m / m + (c * ex + s * ey) / m]])
+
+    def pixel_of(self, ego_pose, xy) -> np.ndarray:
+        """Continuous (col, row) of world points (N,2) in the BEV of `ego_pose`."""
+        A = self.world_to_pixel(ego_pose)
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        return xy @ A[:, :2].T + A[:, 2]
+
+    def _draw_pts(self, A, pts) -> np.ndarray:
+        """World points (..., 2) -> int32 cv2 coordinates (pixel centres, SHIFT bits)."""
+        p = pts @ A[:, :2].T + (A[:, 2] - 0.5)
+        return np.round(p * SCALE).astype(np.int32)
+
+    def _boxes(self, img, A, boxes: Boxes, value: int):
+        if len(boxes):
+            corners = box_corners(boxes.poses, boxes.length, boxes.width)
+            cv2.fillPoly(img, list(self._draw_pts(A, corners)), int(value), cv2.LINE_8, SHIFT)
+
+    # ---- frame --------------------------------------------------------------------
+    def render(self, ego_pose, ego_size, others: Boxes, others_history: list[Boxes], ego_history: np.ndarray,
+               route_xy: np.ndarray | None, tls_states: dict[str, str], out: np.ndarray | None = None) -> np.ndarray:
+        """The (11, H, W) uint8 BEV.
+
+        ego_pose: (3,) world centre pose; ego_size: (length, width) m; others: vehicles now;
+        others_history: vehicles at past times, oldest first, excluding now (one entry per
+        history frame to draw); ego_history: (K,3) ego poses, oldest first, excluding now;
+        route_xy: (M,2) route centre line; tls_states: signal id -> state string.
+        """
+        H, W = self.H, self.W
+        if out is None:
+            out = np.zeros((len(CHANNELS), H, W), dtype=np.uint8)
+        else:
+            out[3:] = 0
+        A = self.world_to_pixel(ego_pose)
+        # static: dst pixel index -> continuous (+0.5) -> world -> static continuous -> static index (-0.5)
+        A3 = np.vstack([A, [0, 0, 1]])
+        M = self._w2s @ np.linalg.inv(A3)
+        M[:2, 2] += M[:2, 0] * 0.5 + M[:2, 1] * 0.5 - 0.5
+        warped = cv2.warpAffine(self.static.image, M[:2], (W, H), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        out[0:3] = warped.transpose(2, 0, 1)
+        xy = ego_pose[:2]
+        # route
+        if route_xy is not None and len(route_xy) >= 2:
+            th = max(1, int(round(self.route_thickness_m / self.mpp)))
+            cv2.polylines(out[INDEX["route"]], [self._draw_pts(A, route_xy)], False, 255, th, cv2.LINE_8, SHIFT)
+        # other vehicles now and before
+        self._boxes(out[INDEX["vehicles"]], A, others.near(xy, self.cull_radius), 255)
+        n_hist = len(others_history)
+        hist_img = out[INDEX["vehicles_history"]]
+        for k, past in enumerate(others_history):
+            self._boxes(hist_img, A, past.near(xy, self.cull_radius), _fade(k, n_hist))
+        # ego now (constant in the ego frame) and before
+        L, Wd = float(ego_size[0]), float(ego_size[1])
+        key = (L, Wd)
+        if key not in self._ego_cache:
+            img = np.zeros((H, W), np.uint8)
+            A0 = self.world_to_pixel((0.0, 0.0, 0.0))
+            self._boxes(img, A0, Boxes(np.zeros((1, 3)), np.array([L]), np.array([Wd])), 255)
+            self._ego_cache[key] = img
+        out[INDEX["ego"]] = self._ego_cache[key]
+        eh = out[INDEX["ego_history"]]
+        K = len(ego_history)
+        for k in range(K):
+            self._boxes(eh, A, Boxes(np.asarray(ego_history[k:k + 1]), np.array([L]), np.array([Wd])), _fade(k, K))
+        # signals
+        if self._tl_paths and tls_states:
+            near = np.sum((self._tl_start - xy) ** 2, axis=1) < self.cull_radius ** 2
+            buckets = {"tl_green": [], "tl_yellow": [], "tl_red": []}
+            for tls, links in self._tl_index.items():
+                state = tls_states.get(tls)
+                if state is None:
+                    continue
+                for k, idx in links:
+                    if not near[k] or idx >= len(state):
+                        continue
+                    ch = TL_CHANNEL.get(state[idx])
+                    if ch is not None:
+                        buckets[ch].append(k)
+            for ch, ks in buckets.items():
+                if ks:
+                    img = out[INDEX[ch]]
+                    cv2.polylines(img, [self._draw_pts(A, self._tl_paths[k]) for k in ks], False, 255,
+                                  self.tl_thickness, cv2.LINE_8, SHIFT)
+                    cv2.polylines(img, [self._draw_pts(A, self._tl_stop[k]) for k in ks], False, 255,
+                                  self.tl_thickness + 1, cv2.LINE_8, SHIFT)
+        return out
+
+    def footprints(self, ego_pose, frames: list[Boxes]) -> np.ndarray:
+        """(H, W) uint8 mask (0/255) of the boxes of every frame, in the frame of `ego_pose`.
+
+        Used for the plan mask (the ego's future poses) and the pred mask (other vehicles'
+        future poses); one fillPoly call per frame so overlapping boxes never cancel.
+        """
+        img = np.zeros((self.H, self.W), np.uint8)
+        A = self.world_to_pixel(ego_pose)
+        xy = np.asarray(ego_pose[:2])
+        for f in frames:
+            self._boxes(img, A, f.near(xy, self.cull_radius), 255)
+        return img
+
+
+def _fade(k: int, n: int) -> int:
+    """Intensity of history frame k of n (oldest first): 96 for the oldest up to 255 for the newest."""
+    if n <= 1:
+        return 255
+    return int(round(96 + (255 - 96) * k / (n - 1)))

@@ -1,0 +1,358 @@
+"""Scenarios: a YAML file naming a SUMO network (plain XML sources or a built .net.xml),
+ego start/goal sets, background spawn/exit edges and episode timing.
+
+Paths inside a scenario YAML are relative to the YAML file. Built networks are cached
+under ``$SUMO_BEV_CACHE`` (default ``~/.cache/sumo-bev``), keyed by a hash of the sources,
+netconvert options and SUMO version, and written atomically.
+
+CLI::
+
+    python -m sumo_bev.scenario list
+    python -m sumo_bev.scenario build NAME|PATH
+    python -m sumo_bev.scenario export NAME|PATH DIR [--vehicles N] [--aggressive P]
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+from .config import ConfigError, from_dict, load_yaml
+
+import sumo_nets
+
+NETS_DIR = Path(sumo_nets.__file__).resolve().parent
+
+
+class ScenarioError(ValueError):
+    """A scenario name, file or network is invalid; the message names it."""
+
+
+@dataclass
+class NetSpec:
+    """Network sources. Either `net_file` (an already built SUMO net) or plain XML sources."""
+
+    net_file: str | None = None
+    nodes: str | None = None
+    edges: str | None = None
+    connections: str | None = None
+    tls: str | None = None
+    """Signal programs (.tll.xml): one state character per link index."""
+    netconvert_args: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Spot:
+    """A position on an edge: `pos` metres from the edge start, drawn uniformly in ±`jitter`."""
+
+    edge: str
+    pos: float
+    jitter: float = 0.0
+
+
+@dataclass
+class EgoSpec:
+    starts: list[Spot]
+    goals: list[Spot]
+
+
+@dataclass
+class SpawnSpec:
+    """Background vehicles enter on `entries` and leave on `exits` (routes between every routable pair)."""
+
+    entries: list[str]
+    exits: list[str]
+
+
+@dataclass
+class EpisodeSpec:
+    length_s: float = 60.0
+    warmup_s: float = 30.0
+    """Traffic runs this long before the ego enters, so the net is in a steady state."""
+
+
+@dataclass
+class ScenarioSpec:
+    name: str
+    net: NetSpec
+    ego: EgoSpec
+    traffic: SpawnSpec
+    episode: EpisodeSpec = field(default_factory=EpisodeSpec)
+    description: str = ""
+
+
+@dataclass
+class Scenario:
+    """A loaded scenario: its spec, the YAML it came from and the built network file."""
+
+    spec: ScenarioSpec
+    yaml_path: Path
+    net_file: Path
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+
+def sumo_home() -> str:
+    import sumo
+
+    return sumo.SUMO_HOME
+
+
+def sumo_binary(name: str) -> str:
+    exe = Path(sumo_home()) / "bin" / name
+    if not exe.exists():
+        raise ScenarioError(f"SUMO binary {name!r} not found under {exe.parent}; is eclipse-sumo installed?")
+    return str(exe)
+
+
+def sumo_env() -> dict:
+    env = dict(os.environ)
+    env["SUMO_HOME"] = sumo_home()
+    return env
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("SUMO_BEV_CACHE", Path.home() / ".cache" / "sumo-bev"))
+
+
+def available() -> dict[str, Path]:
+    """Shipped scenario names -> YAML paths."""
+    return {p.stem: p for p in sorted(NETS_DIR.glob("*.yaml"))}
+
+
+def resolve(name_or_path) -> Path:
+    """Path of a scenario YAML from a shipped name or a file path."""
+    s = str(name_or_path)
+    names = available()
+    if s in names:
+        return names[s]
+    p = Path(s)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        if not p.is_file():
+            raise ScenarioError(f"scenario file not found: {p}")
+        return p.resolve()
+    raise ScenarioError(f"unknown scenario {s!r}: known scenarios are {', '.join(names)}, or give a path to a scenario YAML")
+
+
+def _source(yaml_path: Path, rel: str | None, what: str) -> Path | None:
+    if rel is None:
+        return None
+    p = (yaml_path.parent / rel).resolve()
+    if not p.is_file():
+        raise ScenarioError(f"{yaml_path}: net.{what} file not found: {p}")
+    return p
+
+
+def _hash_key(parts: list[bytes]) -> str:
+    h = hashlib.sha1()
+    for part in parts:
+        h.update(hashlib.sha1(part).digest())
+    return h.hexdigest()[:12]
+
+
+def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
+    """The built .net.xml of a scenario (netconvert once, cached, deterministic)."""
+    ns = spec.net
+    if ns.net_file is not None:
+        p = _source(yaml_path, ns.net_file, "net_file")
+        return p
+    if ns.nodes is None or ns.edges is None:
+        raise ScenarioError(f"{yaml_path}: net needs either 'net_file' or both 'nodes' and 'edges'")
+    files = {k: _source(yaml_path, getattr(ns, k), k) for k in ("nodes", "edges", "connections", "tls")}
+    args = ["--offset.disable-normalization", "--no-turnarounds", *ns.netconvert_args]
+    import sumo
+
+    key = _hash_key([f.read_bytes() for f in files.values() if f is not None]
+                    + [k.encode() for k, f in files.items() if f is not None]
+                    + [" ".join(args).encode(), str(getattr(sumo, "__version__", "")).encode()])
+    out_dir = cache_dir() / "nets" / f"{spec.name}-{key}"
+    out = out_dir / f"{spec.name}.net.xml"
+    if out.is_file():
+        return out
+    flags = {"nodes": "--node-files", "edges": "--edge-files", "connections": "--connection-files", "tls": "--tllogic-files"}
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}-", dir=out_dir.parent))
+    try:
+        cmd = [sumo_binary("netconvert")]
+        for k, f in files.items():
+            if f is not None:
+                cmd += [flags[k], str(f)]
+        cmd += args + ["--output-file", str(tmp / out.name)]
+        r = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env())
+        if r.returncode != 0 or not (tmp / out.name).is_file():
+            msg = "\n".join(line for line in (r.stderr + r.stdout).splitlines() if "Error" in line) or r.stderr.strip()
+            raise ScenarioError(f"{yaml_path}: netconvert failed on the net sources:\n{msg}")
+        try:
+            os.replace(tmp, out_dir)  # atomic publish of the whole folder
+        except OSError:
+            if not out.is_file():  # nobody else published it either
+                raise
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def load_spec(yaml_path: Path) -> ScenarioSpec:
+    data = load_yaml(yaml_path)
+    try:
+        return from_dict(ScenarioSpec, data)
+    except ConfigError as e:
+        raise ScenarioError(f"{yaml_path}: {e}") from None
+    except TypeError as e:  # missing required fields
+        raise ScenarioError(f"{yaml_path}: {e}") from None
+
+
+@lru_cache(maxsize=32)
+def _load(path: Path) -> Scenario:
+    spec = load_spec(path)
+    net_file = build_net(spec, path)
+    sc = Scenario(spec=spec, yaml_path=path, net_file=net_file)
+    _check_against_net(sc)
+    return sc
+
+
+def load(name_or_path) -> Scenario:
+    """Load (and build if needed) a scenario by shipped name or YAML path."""
+    try:
+        return _load(resolve(name_or_path))
+    except ConfigError as e:
+        raise ScenarioError(str(e)) from None
+
+
+def _check_against_net(sc: Scenario) -> None:
+    from .netmap import NetMap
+
+    nm = NetMap.load(sc.net_file)
+    where = sc.yaml_path
+
+    def edge(e, field_name):
+        if not nm.has_edge(e):
+            raise ScenarioError(f"{where}: {field_name} names edge {e!r}, which is not in the network {sc.net_file.name}")
+
+    for grp in ("starts", "goals"):
+        spots = getattr(sc.spec.ego, grp)
+        if not spots:
+            raise ScenarioError(f"{where}: ego.{grp} is empty")
+        for i, s in enumerate(spots):
+            edge(s.edge, f"ego.{grp}[{i}].edge")
+            length = nm.edge_length(s.edge)
+            if not (0 <= s.pos - s.jitter and s.pos + s.jitter <= length):
+                raise ScenarioError(f"{where}: ego.{grp}[{i}] pos {s.pos}±{s.jitter} m is outside edge {s.edge!r} (length {length:.1f} m)")
+    for grp in ("entries", "exits"):
+        es = getattr(sc.spec.traffic, grp)
+        if not es:
+            raise ScenarioError(f"{where}: traffic.{grp} is empty")
+        for i, e in enumerate(es):
+            edge(e, f"traffic.{grp}[{i}]")
+    if sc.spec.episode.length_s <= 0 or sc.spec.episode.warmup_s < 0:
+        raise ScenarioError(f"{where}: episode.length_s must be > 0 and episode.warmup_s >= 0")
+
+
+# --------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------
+
+
+def export(name_or_path, out_dir, vehicles: int = 100, aggressive: float = 0.2, seed: int = 0,
+           duration_s: float = 600.0) -> Path:
+    """Write a .sumocfg (net, vehicle types, sample background demand) for sumo / sumo-gui."""
+    from .config import TrafficConfig
+    from .netmap import NetMap
+    from .traffic import demand_routes, vtypes_xml
+
+    sc = load(name_or_path)
+    tc = TrafficConfig(vehicles=vehicles, aggressive=aggressive)
+    tc.validate()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    net_name = f"{sc.name}.net.xml"
+    shutil.copyfile(sc.net_file, out / net_name)
+    nm = NetMap.load(sc.net_file)
+    routes = demand_routes(nm, sc.spec.traffic.entries, sc.spec.traffic.exits)
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    # the sample demand: a flow rate that keeps ~`vehicles` in the net at the mean travel time
+    mean_len = float(np.mean([nm.route_length(r) for r in routes])) if routes else 1.0
+    travel_s = mean_len / 10.0
+    rate = vehicles / max(travel_s, 1.0)  # vehicles per second
+    lines = ['<routes>', vtypes_xml(tc, indent="    ")]
+    for i, r in enumerate(routes):
+        lines.append(f'    <route id="bg_route_{i}" edges="{" ".join(r)}"/>')
+    t, k = 0.0, 0
+    while t < duration_s and rate > 0:
+        t += float(rng.exponential(1.0 / rate))
+        typ = "bg_aggressive" if rng.random() < aggressive else "bg_normal"
+        lines.append(f'    <vehicle id="bg{k}" type="{typ}" route="bg_route_{int(rng.integers(len(routes)))}" '
+                     f'depart="{t:.1f}" departLane="best" departSpeed="max"/>')
+        k += 1
+    lines.append('</routes>')
+    (out / f"{sc.name}.rou.xml").write_text("\n".join(lines) + "\n")
+    cfg = f"""<configuration>
+    <input>
+        <net-file value="{net_name}"/>
+        <route-files value="{sc.name}.rou.xml"/>
+    </input>
+    <time>
+        <begin value="0"/>
+        <end value="{duration_s:.0f}"/>
+        <step-length value="0.1"/>
+    </time>
+    <random_number>
+        <seed value="{seed}"/>
+    </random_number>
+    <processing>
+        <collision.action value="remove"/>
+        <collision.check-junctions value="true"/>
+        <collision.mingap-factor value="0"/>
+    </processing>
+</configuration>
+"""
+    cfg_path = out / f"{sc.name}.sumocfg"
+    cfg_path.write_text(cfg)
+    return cfg_path
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sumo_bev.scenario", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("list", help="list shipped scenarios")
+    b = sub.add_parser("build", help="build (netconvert) and check a scenario")
+    b.add_argument("scenario")
+    e = sub.add_parser("export", help="write a .sumocfg for sumo-gui")
+    e.add_argument("scenario")
+    e.add_argument("dir")
+    e.add_argument("--vehicles", type=int, default=100)
+    e.add_argument("--aggressive", type=float, default=0.2)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--duration", type=float, default=600.0, help="seconds of sample demand")
+    a = ap.parse_args(argv)
+    try:
+        if a.cmd == "list":
+            for name, p in available().items():
+                spec = load_spec(p)
+                print(f"{name:16s} {spec.description}")
+        elif a.cmd == "build":
+            sc = load(a.scenario)
+            print(sc.net_file)
+        elif a.cmd == "export":
+            cfg = export(a.scenario, a.dir, a.vehicles, a.aggressive, a.seed, a.duration)
+            print(f"wrote {cfg}\nopen it with: sumo-gui -c {cfg}")
+    except (ScenarioError, ConfigError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

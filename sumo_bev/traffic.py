@@ -1,0 +1,132 @@
+"""Background traffic: keeps N vehicles in the network, a share of them aggressive.
+
+Aggressive drivers (vType ``bg_aggressive``) run red lights (``jmDriveAfterRedTime``) and
+ignore foes that have the right of way with probability ``ignore_foe_prob``
+(``jmIgnoreFoeProb`` / ``jmIgnoreJunctionFoeProb`` with ``jmIgnoreFoeSpeed``); see
+DESIGN.md §3. Ordinary drivers (``bg_normal``) are SUMO's default Krauss drivers.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .config import TrafficConfig
+from .netmap import NetMap
+
+NORMAL = "bg_normal"
+AGGRESSIVE = "bg_aggressive"
+EGO_TYPE = "ego_type"
+
+
+def vtypes_xml(tc: TrafficConfig, indent: str = "", ego_length: float = 4.5, ego_width: float = 1.8) -> str:
+    """<vType> elements for the background drivers and the ego."""
+    p = tc.ignore_foe_prob
+    rows = [
+        f'<vType id="{NORMAL}" vClass="passenger" length="4.5" width="1.8" minGap="2.5" accel="2.6" decel="4.5" sigma="0.5" color="0.7,0.7,0.7"/>',
+        f'<vType id="{AGGRESSIVE}" vClass="passenger" length="4.5" width="1.8" minGap="1.5" accel="3.5" decel="4.5" sigma="0.5" '
+        f'speedFactor="1.2" tau="0.6" jmDriveAfterRedTime="3600" jmDriveAfterYellowTime="3600" '
+        f'jmIgnoreFoeProb="{p}" jmIgnoreJunctionFoeProb="{p}" jmIgnoreFoeSpeed="50" color="1,0.2,0.2"/>',
+        f'<vType id="{EGO_TYPE}" vClass="passenger" length="{ego_length}" width="{ego_width}" minGap="0" color="0.2,0.4,1"/>',
+    ]
+    return "\n".join(indent + r for r in rows)
+
+
+def demand_routes(nm: NetMap, entries: list[str], exits: list[str]) -> list[list[str]]:
+    """Edge lists between every routable entry/exit pair (U-turns back the same arm excluded)."""
+    routes = []
+    for a in entries:
+        for b in exits:
+            if a == b or nm.is_reverse(a, b):
+                continue
+            r = nm.shortest_route(a, b)
+            if r:
+                routes.append(r)
+    if not routes:
+        raise ValueError(f"no route connects any of the entries {entries} to the exits {exits}")
+    return routes
+
+
+class BackgroundTraffic:
+    """Keeps `tc.vehicles` background vehicles in a running libsumo simulation.
+
+    Counts running and pending (waiting to enter) vehicles; tops up every step with
+    vehicles departing 'now' on random entry->exit routes; the first fill is spread over
+    the entry edges with departPos='random_free'. Randomness comes from `rng` only.
+    """
+
+    def __init__(self, sumo, nm: NetMap, entries: list[str], exits: list[str], tc: TrafficConfig, rng: np.random.Generator):
+        self.sumo = sumo
+        self.nm = nm
+        self.tc = tc
+        self.rng = rng
+        self.route_edges = demand_routes(nm, entries, exits)
+        self.route_ids = []
+        for i, edges in enumerate(self.route_edges):
+            rid = f"bg_route_{i}"
+            sumo.route.add(rid, edges)
+            self.route_ids.append(rid)
+        self.n_added = 0
+        self.aggressive_ids: set[str] = set()
+        self.target_aggressive = int(round(tc.aggressive * tc.vehicles))
+        # red-light monitor state
+        self.red_crossings: list[tuple[str, str, float]] = []  # (vehicle id, type, time)
+        self._last_lane: dict[str, str] = {}
+        self._last_states: dict[str, str] = {}
+
+    def _add(self, depart_pos: str):
+        vid = f"bg{self.n_added}"
+        self.n_added += 1
+        live_aggr = len(self.aggressive_ids)
+        typ = AGGRESSIVE if live_aggr < self.target_aggressive else NORMAL
+        rid = self.route_ids[int(self.rng.integers(len(self.route_ids)))]
+        self.sumo.vehicle.add(vid, rid, typeID=typ, depart="now", departLane="best", departPos=depart_pos, departSpeed="max")
+        if typ == AGGRESSIVE:
+            self.aggressive_ids.add(vid)
+
+    def live_ids(self, running: list[str]) -> set[str]:
+        return set(running) | set(self.sumo.simulation.getPendingVehicles())
+
+    def fill(self):
+        """First fill: all vehicles at random free positions on their entry edges."""
+        for _ in range(self.tc.vehicles):
+            self._add("random_free")
+
+    def top_up(self, running: list[str]):
+        """Add vehicles so running + pending equals the target; forget vehicles that left."""
+        live = self.live_ids(running)
+        live.discard("ego")
+        if self.aggressive_ids:
+            self.aggressive_ids &= live
+        for _ in range(self.tc.vehicles - len(live)):
+            self._add("base")
+
+    def count(self, running: list[str]) -> int:
+        live = self.live_ids(running)
+        live.discard("ego")
+        return len(live)
+
+    def monitor_red(self, running: list[str], tls_states: dict[str, str], time_s: float):
+        """Record background vehicles that entered a junction on a red link since the last call.
+
+        A crossing is a move from a controlled incoming lane onto that link's first internal
+        lane while the link's state (as of the previous step) was red.
+        """
+        lane_of = self.sumo.vehicle.getLaneID
+        last = self._last_lane
+        new_last = {}
+        for vid in running:
+            if vid == "ego":
+                continue
+            lane = lane_of(vid)
+            new_last[vid] = lane
+            prev = last.get(vid)
+            if prev is None or prev == lane or not lane.startswith(":"):
+                continue
+            link = self.nm.link_for(prev, lane)
+            if link is None:
+                continue
+            state = self._last_states.get(link.tls)
+            if state is not None and state[link.index] in "rR":
+                typ = AGGRESSIVE if vid in self.aggressive_ids else NORMAL
+                self.red_crossings.append((vid, typ, time_s))
+        self._last_lane = new_last
+        self._last_states = dict(tls_states)

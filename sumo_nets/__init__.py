@@ -1,0 +1,1 @@
+"""Shipped SUMO scenarios: plain XML network sources and one scenario YAML each."""
