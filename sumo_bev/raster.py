@@ -115,19 +115,20 @@ class BEVRenderer:
         self.cull_radius = radius + 8.0  # metres: anything farther cannot touch the window
         self.static = static_map(str(nm.net_file), self.mpp / 2.0, radius + 5.0)
         self._w2s = self.static.world_to_continuous()
-        # signal links: stop line + path, flattened for one transform per frame
-        segs, owners = [], []
-        for k, link in enumerate(nm.tls_links):
-            segs.append(link.path)
-            owners.append(k)
-        self._tl_paths = segs
-        self._tl_start = np.array([p[0] for p in segs]).reshape(-1, 2)
+        # signal links: path through the junction and stop line, flattened for one transform per frame
+        stop_of_lane = {ln: i for i, ln in enumerate(nm.stop_lanes)}
+        pieces, self._tl_path_sl, self._tl_stop_sl, n = [], [], [], 0
+        for link in nm.tls_links:
+            k = stop_of_lane[link.from_lane]
+            for part, slices in ((link.path, self._tl_path_sl), (np.stack([nm.stop_a[k], nm.stop_b[k]]), self._tl_stop_sl)):
+                pieces.append(part)
+                slices.append(slice(n, n + len(part)))
+                n += len(part)
+        self._tl_pts = np.concatenate(pieces) if pieces else np.zeros((0, 2))
+        self._tl_start = np.array([link.path[0] for link in nm.tls_links]).reshape(-1, 2)
         self._tl_index = {tls: [] for tls in nm.tls_ids}
         for k, link in enumerate(nm.tls_links):
             self._tl_index[link.tls].append((k, link.index))
-        stop_of_lane = {ln: i for i, ln in enumerate(nm.stop_lanes)}
-        self._tl_stop = [np.stack([nm.stop_a[stop_of_lane[link.from_lane]], nm.stop_b[stop_of_lane[link.from_lane]]])
-                         for link in nm.tls_links]
         self.tl_thickness = max(1, int(round(1.0 / self.mpp)))
         self.route_thickness_m = 3.2
         self._ego_cache: dict = {}
@@ -152,9 +153,31 @@ class BEVRenderer:
         return np.round(p * SCALE).astype(np.int32)
 
     def _boxes(self, img, A, boxes: Boxes, value: int):
-        if len(boxes):
-            corners = box_corners(boxes.poses, boxes.length, boxes.width)
-            cv2.fillPoly(img, list(self._draw_pts(A, corners)), int(value), cv2.LINE_8, SHIFT)
+        self._box_groups(A, [(img, value, boxes)], None)
+
+    def _box_groups(self, A, groups, centre):
+        """Draw groups of boxes [(image, value, Boxes)], in order, one fillPoly per group.
+
+        Corners of all groups are computed and transformed in one go; boxes farther than
+        the cull radius from `centre` (world xy; None = no culling) are skipped.
+        """
+        groups = [g for g in groups if len(g[2])]
+        if not groups:
+            return
+        poses = np.concatenate([g[2].poses for g in groups])
+        length = np.concatenate([g[2].length for g in groups])
+        width = np.concatenate([g[2].width for g in groups])
+        owner = np.repeat(np.arange(len(groups)), [len(g[2]) for g in groups])
+        if centre is not None:
+            keep = (poses[:, 0] - centre[0]) ** 2 + (poses[:, 1] - centre[1]) ** 2 < self.cull_radius ** 2
+            poses, length, width, owner = poses[keep], length[keep], width[keep], owner[keep]
+            if len(poses) == 0:
+                return
+        pts = self._draw_pts(A, box_corners(poses, length, width))
+        bounds = np.searchsorted(owner, np.arange(len(groups) + 1))
+        for k, (img, value, _) in enumerate(groups):
+            if bounds[k + 1] > bounds[k]:
+                cv2.fillPoly(img, list(pts[bounds[k]:bounds[k + 1]]), int(value), cv2.LINE_8, SHIFT)
 
     # ---- frame --------------------------------------------------------------------
     def render(self, ego_pose, ego_size, others: Boxes, others_history: list[Boxes], ego_history: np.ndarray,
@@ -184,27 +207,24 @@ class BEVRenderer:
         if route_xy is not None and len(route_xy) >= 2:
             th = max(1, int(round(self.route_thickness_m / self.mpp)))
             cv2.polylines(out[INDEX["route"]], [self._draw_pts(A, route_xy)], False, 255, th, cv2.LINE_8, SHIFT)
-        # other vehicles now and before
-        self._boxes(out[INDEX["vehicles"]], A, others.near(xy, self.cull_radius), 255)
-        n_hist = len(others_history)
-        hist_img = out[INDEX["vehicles_history"]]
-        for k, past in enumerate(others_history):
-            self._boxes(hist_img, A, past.near(xy, self.cull_radius), _fade(k, n_hist))
-        # ego now (constant in the ego frame) and before
+        # other vehicles before and now, the ego before (the ego now is constant in its own frame)
         L, Wd = float(ego_size[0]), float(ego_size[1])
+        hist_img, eh_img = out[INDEX["vehicles_history"]], out[INDEX["ego_history"]]
+        n_hist, K = len(others_history), len(ego_history)
+        groups = [(hist_img, _fade(k, n_hist), past) for k, past in enumerate(others_history)]
+        groups.append((out[INDEX["vehicles"]], 255, others))
+        if K:
+            eh = np.asarray(ego_history, dtype=np.float64).reshape(-1, 3)
+            groups += [(eh_img, _fade(k, K), Boxes(eh[k:k + 1], np.array([L]), np.array([Wd]))) for k in range(K)]
+        self._box_groups(A, groups, xy)
         key = (L, Wd)
         if key not in self._ego_cache:
             img = np.zeros((H, W), np.uint8)
-            A0 = self.world_to_pixel((0.0, 0.0, 0.0))
-            self._boxes(img, A0, Boxes(np.zeros((1, 3)), np.array([L]), np.array([Wd])), 255)
+            self._boxes(img, self.world_to_pixel((0.0, 0.0, 0.0)), Boxes(np.zeros((1, 3)), np.array([L]), np.array([Wd])), 255)
             self._ego_cache[key] = img
         out[INDEX["ego"]] = self._ego_cache[key]
-        eh = out[INDEX["ego_history"]]
-        K = len(ego_history)
-        for k in range(K):
-            self._boxes(eh, A, Boxes(np.asarray(ego_history[k:k + 1]), np.array([L]), np.array([Wd])), _fade(k, K))
-        # signals
-        if self._tl_paths and tls_states:
+        # signals: every controlled link near the ego, in its state's channel
+        if len(self._tl_pts) and tls_states:
             near = np.sum((self._tl_start - xy) ** 2, axis=1) < self.cull_radius ** 2
             buckets = {"tl_green": [], "tl_yellow": [], "tl_red": []}
             for tls, links in self._tl_index.items():
@@ -212,18 +232,17 @@ class BEVRenderer:
                 if state is None:
                     continue
                 for k, idx in links:
-                    if not near[k] or idx >= len(state):
-                        continue
-                    ch = TL_CHANNEL.get(state[idx])
-                    if ch is not None:
-                        buckets[ch].append(k)
-            for ch, ks in buckets.items():
-                if ks:
-                    img = out[INDEX[ch]]
-                    cv2.polylines(img, [self._draw_pts(A, self._tl_paths[k]) for k in ks], False, 255,
-                                  self.tl_thickness, cv2.LINE_8, SHIFT)
-                    cv2.polylines(img, [self._draw_pts(A, self._tl_stop[k]) for k in ks], False, 255,
-                                  self.tl_thickness + 1, cv2.LINE_8, SHIFT)
+                    if near[k] and idx < len(state):
+                        ch = TL_CHANNEL.get(state[idx])
+                        if ch is not None:
+                            buckets[ch].append(k)
+            if any(buckets.values()):
+                pts = self._draw_pts(A, self._tl_pts)
+                for ch, ks in buckets.items():
+                    if ks:
+                        img = out[INDEX[ch]]
+                        cv2.polylines(img, [pts[self._tl_path_sl[k]] for k in ks], False, 255, self.tl_thickness, cv2.LINE_8, SHIFT)
+                        cv2.polylines(img, [pts[self._tl_stop_sl[k]] for k in ks], False, 255, self.tl_thickness + 1, cv2.LINE_8, SHIFT)
         return out
 
     def footprints(self, ego_pose, frames: list[Boxes]) -> np.ndarray:
@@ -233,10 +252,7 @@ class BEVRenderer:
         future poses); one fillPoly call per frame so overlapping boxes never cancel.
         """
         img = np.zeros((self.H, self.W), np.uint8)
-        A = self.world_to_pixel(ego_pose)
-        xy = np.asarray(ego_pose[:2])
-        for f in frames:
-            self._boxes(img, A, f.near(xy, self.cull_radius), 255)
+        self._box_groups(self.world_to_pixel(ego_pose), [(img, 255, f) for f in frames], np.asarray(ego_pose[:2]))
         return img
 
 

@@ -254,6 +254,10 @@ def _check_against_net(sc: Scenario) -> None:
             raise ScenarioError(f"{where}: traffic.{grp} is empty")
         for i, e in enumerate(es):
             edge(e, f"traffic.{grp}[{i}]")
+    for s in sc.spec.ego.starts:
+        for g in sc.spec.ego.goals:
+            if not nm.shortest_route(s.edge, g.edge):
+                raise ScenarioError(f"{where}: no route from ego start edge {s.edge!r} to goal edge {g.edge!r}")
     if sc.spec.episode.length_s <= 0 or sc.spec.episode.warmup_s < 0:
         raise ScenarioError(f"{where}: episode.length_s must be > 0 and episode.warmup_s >= 0")
 
