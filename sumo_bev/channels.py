@@ -23,8 +23,8 @@ CHANNELS: tuple[str, ...] = (
 INDEX = {name: i for i, name in enumerate(CHANNELS)}
 
 # RGB composite: channels painted in this order, each blended over what is below by its value/255
-RGB_ORDER = ("road", "lane_centres", "lane_lines", "route", "vehicles_history", "vehicles",
-             "ego_history", "ego", "tl_green", "tl_yellow", "tl_red")
+RGB_ORDER = ("road", "lane_centres", "lane_lines", "route", "tl_red", "tl_yellow", "tl_green",
+             "vehicles_history", "vehicles", "ego_history", "ego")  # open links over closed ones, cars on top
 PALETTE = {
     "road": (70, 70, 70),
     "lane_centres": (110, 110, 110),
@@ -62,15 +62,20 @@ _ORDER_RGB = np.array([PALETTE[n] for n in RGB_ORDER], dtype=np.float32)
 
 
 def to_rgb(bev: np.ndarray) -> np.ndarray:
-    """RGB composite (H, W, 3) uint8 of a (11, H, W) uint8 BEV (or (B, 11, H, W) -> (B, H, W, 3))."""
+    """RGB composite (H, W, 3) uint8 of a (11, H, W) uint8 BEV (or (B, 11, H, W) -> (B, H, W, 3)).
+
+    Channels are blended over black in RGB_ORDER, each with opacity value/255:
+    rgb = sum_k colour_k * a_k * prod_{j painted after k} (1 - a_j).
+    """
     x = np.asarray(bev)
-    batched = x.ndim == 4
-    if not batched:
-        x = x[None]
-    alpha = x[:, _ORDER_IDX].astype(np.float32) * (1.0 / 255.0)  # (B, K, H, W)
-    out = np.zeros((x.shape[0], x.shape[2], x.shape[3], 3), dtype=np.float32)
-    for k in range(len(_ORDER_IDX)):
-        a = alpha[:, k, :, :, None]
-        out += a * (_ORDER_RGB[k] - out)
-    out = np.clip(out + 0.5, 0, 255).astype(np.uint8)
-    return out if batched else out[0]
+    if x.ndim == 4:
+        return np.stack([to_rgb(b) for b in x])
+    _, H, W = x.shape
+    a = x[_ORDER_IDX].reshape(len(_ORDER_IDX), H * W).astype(np.float32) * (1.0 / 255.0)
+    w = np.empty_like(a)
+    through = np.ones(H * W, dtype=np.float32)  # share of light passing the layers above
+    for k in range(len(_ORDER_IDX) - 1, -1, -1):
+        np.multiply(a[k], through, out=w[k])
+        through -= w[k]  # through *= (1 - a_k)
+    out = (_ORDER_RGB.T @ w).T + 0.5
+    return out.clip(0, 255).astype(np.uint8).reshape(H, W, 3)

@@ -74,7 +74,7 @@ class StaticMap:
             cv2.fillConvexPoly(road, self._px(quad), 255, cv2.LINE_AA, SHIFT)
         for poly in nm.junction_shapes:
             cv2.fillPoly(road, [self._px(poly)], 255, cv2.LINE_AA, SHIFT)
-        thick = max(1, int(round(0.3 / mpp)))  # ~0.3 m wide lines (>= 1 px)
+        thick = 2  # one BEV pixel: the map is rendered at half the BEV pixel size
         cv2.polylines(lines, [self._px(p) for p in nm.lane_boundaries()], False, 255, thick, cv2.LINE_AA, SHIFT)
         cv2.polylines(centres, [self._px(p) for p in nm.lane_centres()], False, 255, thick, cv2.LINE_AA, SHIFT)
         self.image[..., 0], self.image[..., 1], self.image[..., 2] = road, lines, centres
