@@ -350,7 +350,7 @@ def build(out_dir, cfg: DatasetConfig, workers: int | None = None, executor: str
           progress: bool = True, max_shards: int | None = None) -> dict:
     """Build (or resume) the dataset in `out_dir` until it holds at least `cfg.frames` frames.
 
-    max_shards stops after that many new shards (for tests and partial runs).
+    max_shards: build exactly that many new shards instead, whatever the frame target (tests, partial runs).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -383,7 +383,7 @@ def build(out_dir, cfg: DatasetConfig, workers: int | None = None, executor: str
     man["frames"] = int(sum(s["frames"] for s in man["shards"]))
     _write_json(mp, man)
     write_yaml(cfg, out / "config.yaml")
-    if man["frames"] >= cfg.frames:
+    if man["frames"] >= cfg.frames and max_shards is None:
         return man
 
     workers = max(1, int(workers or os.cpu_count() or 1))
@@ -421,8 +421,8 @@ def build(out_dir, cfg: DatasetConfig, workers: int | None = None, executor: str
             bar.set_postfix(fps=f"{(man['frames'] - built0) / max(time.time() - t0, 1e-9):.0f}")
 
     def enough(in_flight: int) -> bool:
-        if max_shards is not None and new + in_flight >= max_shards:
-            return True
+        if max_shards is not None:
+            return new + in_flight >= max_shards
         return man["frames"] + in_flight * per_shard >= cfg.frames
 
     try:
