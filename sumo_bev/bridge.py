@@ -184,3 +184,26 @@ class SumoBridge:
                 self.traci.vehicle.remove(ids[i])
             except Exception:
                 pass
+
+    def remove_unstoppable_behind(self, pose, length: float, ids: list[str], boxes: Boxes, decel: float = 4.5,
+                                  reaction_s: float = 1.0, margin_m: float = 5.0):
+        """Remove vehicles behind a standing ego (same lane band) that could not stop before hitting it.
+
+        A vehicle counts as behind when its centre is behind the ego and within 4 m sideways
+        (ego frame); it is removed when its bumper gap is below v^2/(2 decel) + v reaction_s + margin.
+        """
+        if not len(boxes):
+            return
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        d = boxes.poses[:, :2] - np.asarray(pose[:2])
+        fwd = d[:, 0] * c + d[:, 1] * s
+        lat = -d[:, 0] * s + d[:, 1] * c
+        gap = -fwd - 0.5 * (length + boxes.length)
+        for i in np.nonzero((fwd < 0) & (np.abs(lat) < 4.0) & (gap < 120.0))[0]:
+            try:  # (it may be gone already, e.g. removed by remove_near)
+                v = self.traci.vehicle.getSpeed(ids[i])
+                if gap[i] < v * v / (2 * decel) + v * reaction_s + margin_m:
+                    self.traci.vehicle.remove(ids[i])
+            except self.traci.TraCIException:
+                pass
+

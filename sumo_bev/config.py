@@ -81,7 +81,7 @@ def _coerce(value, tp, where: str):
 
 
 def from_dict(cls, data: dict, where: str = ""):
-    """Build dataclass `cls` from a mapping; unknown keys and bad types raise ConfigError."""
+    """Build dataclass `cls` from a mapping; unknown keys, missing required keys and bad types raise ConfigError."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -92,6 +92,11 @@ def from_dict(cls, data: dict, where: str = ""):
     if unknown:
         name = ".".join(p for p in (where, str(unknown[0])) if p)
         raise ConfigError(f"unknown field '{name}' (known: {', '.join(sorted(fields))})")
+    missing = [n for n, f in fields.items() if f.init and n not in data
+               and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    if missing:
+        name = ".".join(p for p in (where, missing[0]) if p)
+        raise ConfigError(f"missing field '{name}'" + (f" (also missing: {', '.join(missing[1:])})" if missing[1:] else ""))
     kwargs = {}
     for k, v in data.items():
         kwargs[k] = _coerce(v, hints[k], f"{where}.{k}" if where else k)

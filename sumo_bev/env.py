@@ -116,6 +116,7 @@ class SumoBEVEnv(gym.Env):
         ids = self.bridge.vehicle_ids()
         oids, boxes = self.bridge.others(ids)
         self.bridge.remove_near(p, e.length_m + 8.0, oids, boxes)
+        self.bridge.remove_unstoppable_behind(self.ego.pose, e.length_m, oids, boxes)
         self.bridge.add_ego(edges, self.nm.lanes[lane_id].index, start_pos, e.initial_speed)
         self.bridge.place_ego(self.ego.pose, self.ego.speed, e.length_m)
         self.traffic.top_up(self.bridge.vehicle_ids())

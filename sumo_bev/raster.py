@@ -173,7 +173,11 @@ class BEVRenderer:
             poses, length, width, owner = poses[keep], length[keep], width[keep], owner[keep]
             if len(poses) == 0:
                 return
-        pts = self._draw_pts(A, box_corners(poses, length, width))
+        # fillPoly lights every pixel an edge touches: shrink by one pixel (half each side) so the
+        # drawn area matches the box's true area
+        shrink = self.mpp
+        pts = self._draw_pts(A, box_corners(poses, np.maximum(length - shrink, 0.5 * shrink),
+                                            np.maximum(width - shrink, 0.5 * shrink)))
         bounds = np.searchsorted(owner, np.arange(len(groups) + 1))
         for k, (img, value, _) in enumerate(groups):
             if bounds[k + 1] > bounds[k]:

@@ -189,7 +189,7 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
         cmd += args + ["--output-file", str(tmp / out.name)]
         r = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env())
         if r.returncode != 0 or not (tmp / out.name).is_file():
-            msg = "\n".join(line for line in (r.stderr + r.stdout).splitlines() if "Error" in line) or r.stderr.strip()
+            msg = _netconvert_errors(r.stderr + r.stdout) or r.stderr.strip()
             raise ScenarioError(f"{yaml_path}: netconvert failed on the net sources:\n{msg}")
         try:
             os.replace(tmp, out_dir)  # atomic publish of the whole folder
@@ -200,6 +200,19 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return out
+
+
+def _netconvert_errors(text: str) -> str:
+    """netconvert's error lines with their indented details (" In file '...'", " At line/column ...")."""
+    out, keep = [], False
+    for line in text.splitlines():
+        if line.startswith("Error"):
+            keep = True
+        elif not line.startswith((" ", "\t")) or not line.strip():
+            keep = False
+        if keep:
+            out.append(line)
+    return "\n".join(out)
 
 
 def load_spec(yaml_path: Path) -> ScenarioSpec:
@@ -232,8 +245,11 @@ def load(name_or_path) -> Scenario:
 def _check_against_net(sc: Scenario) -> None:
     from .netmap import NetMap
 
-    nm = NetMap.load(sc.net_file)
     where = sc.yaml_path
+    try:
+        nm = NetMap.load(sc.net_file)
+    except ValueError as e:  # unreadable network file: name the scenario too
+        raise ScenarioError(f"{where}: {e}") from None
 
     def edge(e, field_name):
         if not nm.has_edge(e):

@@ -70,7 +70,6 @@ class BackgroundTraffic:
         # red-light monitor state
         self.red_crossings: list[tuple[str, str, float]] = []  # (vehicle id, type, time)
         self._last_lane: dict[str, str] = {}
-        self._last_states: dict[str, str] = {}
 
     def _add(self, depart_pos: str):
         vid = f"bg{self.n_added}"
@@ -107,8 +106,10 @@ class BackgroundTraffic:
     def monitor_red(self, running: list[str], tls_states: dict[str, str], time_s: float):
         """Record background vehicles that entered a junction on a red link since the last call.
 
-        A crossing is a move from a controlled incoming lane onto that link's first internal
-        lane while the link's state (as of the previous step) was red.
+        Call after each simulation step with `tls_states`, the signal states as of the
+        previous step (observed before the step just simulated, as the ego's red-light test
+        uses them). A crossing is a move from a controlled incoming lane onto that link's
+        first internal lane while the link's state in `tls_states` was red.
         """
         lane_of = self.sumo.vehicle.getLaneID
         last = self._last_lane
@@ -124,9 +125,8 @@ class BackgroundTraffic:
             link = self.nm.link_for(prev, lane)
             if link is None:
                 continue
-            state = self._last_states.get(link.tls)
-            if state is not None and state[link.index] in "rR":
+            state = tls_states.get(link.tls)
+            if state is not None and link.index < len(state) and state[link.index] in "rR":
                 typ = AGGRESSIVE if vid in self.aggressive_ids else NORMAL
                 self.red_crossings.append((vid, typ, time_s))
         self._last_lane = new_last
-        self._last_states = dict(tls_states)
