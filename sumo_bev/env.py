@@ -30,6 +30,10 @@ from .scenario import Scenario, load
 from .traffic import BackgroundTraffic
 
 
+SELF_SEED_LIMIT = 2**30
+"""Episode seeds the env draws itself lie in [0, 2**30); evaluation uses seeds from 2**30 up (disjoint)."""
+
+
 class SumoBEVEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
@@ -69,6 +73,7 @@ class SumoBEVEnv(gym.Env):
         self._init_seed = seed
         self.episode_seed: int | None = None
         self.traffic_cfg = c.traffic
+        self.base_traffic = c.traffic  # what reset() uses without options; see set_traffic()
 
     # ---- episode ----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -76,7 +81,7 @@ class SumoBEVEnv(gym.Env):
             seed = self._init_seed
         super().reset(seed=seed)
         options = dict(options or {})
-        tc = self.cfg.traffic
+        tc = self.base_traffic
         traffic_over = {k: options.pop(k) for k in ("vehicles", "aggressive") if k in options}
         if options:
             raise ValueError(f"unknown reset option(s) {sorted(options)}: known are 'vehicles', 'aggressive'")
@@ -86,7 +91,7 @@ class SumoBEVEnv(gym.Env):
             except ConfigError as e:
                 raise ValueError(str(e)) from None
         self.traffic_cfg = tc
-        self.episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
+        self.episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, SELF_SEED_LIMIT))
         rng = np.random.default_rng(self.episode_seed)
         spec = self.scenario.spec
         self.bridge.start(self.episode_seed)
@@ -134,6 +139,12 @@ class SumoBEVEnv(gym.Env):
         obs = self._render_obs(self.renderer)
         info = self._info(None, {})
         return obs, info
+
+    def set_traffic(self, vehicles: int | None = None, aggressive: float | None = None):
+        """Change the traffic of every later episode (curricula; works through vector envs' ``call``)."""
+        upd = {k: v for k, v in (("vehicles", vehicles), ("aggressive", aggressive)) if v is not None}
+        self.base_traffic = merge(self.base_traffic, upd, "traffic")
+        return True
 
     def _observe(self):
         ids = self.bridge.vehicle_ids()

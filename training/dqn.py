@@ -1,0 +1,457 @@
+"""Closed-loop DQN on the ego with a curriculum over traffic density (paper §III-C, §IV-D, §V-A).
+
+Reads top to bottom (CleanRL style): config -> envs -> frozen representation -> agent ->
+loop (act, step, store, update, log, checkpoint).
+
+* State: ``s = (mu_z, h)`` from a frozen multi-head VAE (training/latent_env.py), encoded
+  once per observation, batched over the vector envs; the replay buffer stores states,
+  not images. Methods pick the VAE and whether h is used (:data:`METHODS`).
+* Curriculum: background vehicles rise through ``curriculum`` stages (default 0 -> 10 ->
+  50 -> 100). ``curriculum_mode='steps'``: a stage lasts ``steps`` agent steps.
+  ``'success'``: a stage ends once the success rate over the last ``success_window``
+  episodes reaches ``success_threshold`` (and at least ``steps`` steps passed); the last
+  stage never ends. A new stage applies from each env's next episode.
+* Logs: TensorBoard and ``episodes.csv`` (per episode: reward, length, success, crash,
+  red-light crossings, stage, vehicles, epsilon), ``train.csv`` (TD loss, Q, epsilon,
+  steps/s). Checkpoints (``checkpoint.pt``: networks, optimiser, counters, RNG states,
+  curriculum; replay buffer in ``replay.npz`` when ``save_replay``) are written
+  atomically; running the same command again resumes (new episodes start from the restored
+  agent; SUMO's mid-episode state is not saved).
+
+Usage::
+
+    python -m training.dqn --scenario intersection5 --method ours --control full --out runs/rl/NAME
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sumo_bev.config import ConfigError, from_dict, load_yaml, to_dict, write_yaml
+
+METHODS = {
+    # name: (VAE heads, hazard signal used)
+    "ours": (("rec", "plan", "pred"), True),
+    "dqn_rec": (("rec",), False),
+    "dqn_rec_plan": (("rec", "plan"), False),
+    "dqn_rec_pred": (("rec", "pred"), False),
+    "dqn_rec_plan_pred": (("rec", "plan", "pred"), False),
+}
+
+
+def heads_name(heads) -> str:
+    return "_".join(heads)
+
+
+@dataclass
+class Stage:
+    vehicles: int
+    """Background vehicles in this stage."""
+    steps: int = 0
+    """Agent steps of this stage ('steps' mode) / minimum steps ('success' mode); 0 on the last stage = until the end."""
+
+
+@dataclass
+class DQNConfig:
+    """Hyper-parameters of a DQN run (defaults: the paper's agent, sized for this CPU)."""
+
+    scenario: str = "intersection5"
+    """Scenario name or YAML path."""
+    method: str = "ours"
+    """ours | dqn_rec | dqn_rec_plan | dqn_rec_pred | dqn_rec_plan_pred (see METHODS)."""
+    encoder: str = ""
+    """VAE checkpoint; empty = {vae_dir}/{heads}/vae.pt for the method's heads (e.g. runs/vae/rec_plan_pred/vae.pt)."""
+    vae_dir: str = "runs/vae"
+    control: str = "full"
+    """'full' (9 actions, the paper's learning curves) or 'speed' (3 actions + route tracker, the paper's tables)."""
+    aggressive: float = 0.2
+    """Share of aggressive background drivers."""
+    hazard_scale: float | None = None
+    """Hazard scale; None = 1/(H*W) (per-pixel mean of eq. 9), 1.0 = the paper's raw sum."""
+    total_steps: int = 100_000
+    """Agent steps (env steps summed over the vector envs)."""
+    num_envs: int = 2
+    """Parallel environments (one SUMO process each; 1 = in-process)."""
+    seed: int = 0
+    lr: float = 1e-4
+    """Adam learning rate."""
+    gamma: float = 0.99
+    hidden: list[int] = field(default_factory=lambda: [128, 64])
+    """Hidden layers of the Q-network (paper: 128, 64)."""
+    double_dqn: bool = False
+    """Double DQN targets instead of the paper's standard DQN."""
+    buffer_size: int = 100_000
+    batch_size: int = 64
+    learning_starts: int = 2_000
+    """Agent steps of random-policy data before learning."""
+    train_every: int = 1
+    """Vector steps between gradient updates."""
+    target_update: int = 1_000
+    """tau: agent steps between target-network copies."""
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    eps_fraction: float = 0.3
+    """Share of total_steps over which epsilon decays linearly."""
+    curriculum: list[Stage] = field(default_factory=lambda: [Stage(0, 10_000), Stage(10, 20_000), Stage(50, 30_000), Stage(100, 0)])
+    curriculum_mode: str = "steps"
+    """'steps' or 'success' (see module docstring)."""
+    success_threshold: float = 0.5
+    success_window: int = 20
+    episode_length_s: float | None = None
+    """Override of the scenario's episode length (seconds)."""
+    env: dict = field(default_factory=dict)
+    """Extra EnvConfig overrides, e.g. {'sim': {'warmup_s': 10}}."""
+    device: str = "auto"
+    """Device of the encoder and Q-network: auto | cpu | cuda."""
+    checkpoint_every: int = 10_000
+    save_replay: bool = False
+    """Also snapshot the replay buffer with each checkpoint (replay.npz)."""
+    log_every: int = 1_000
+    progress: bool = True
+    torch_threads: int = 0
+    """torch CPU threads in the trainer; 0 = 1 when num_envs > 1 (OpenMP spin-waiting threads otherwise
+    starve the SUMO worker processes: measured 6 vs 50+ steps/s on 2 cores), else torch's default."""
+
+    def validate(self, where=""):
+        def need(c, n, m):
+            if not c:
+                raise ConfigError(f"{where + '.' if where else ''}{n}: {m}")
+        need(self.method in METHODS, "method", f"unknown method {self.method!r}: choose one of {', '.join(METHODS)}")
+        need(self.control in ("full", "speed"), "control", f"must be 'full' or 'speed', got {self.control!r}")
+        need(self.total_steps > 0 and self.num_envs >= 1, "total_steps/num_envs", "must be positive")
+        need(0 < self.gamma <= 1 and self.lr > 0, "gamma/lr", "gamma in (0, 1], lr > 0")
+        need(self.buffer_size >= self.batch_size > 0, "buffer_size", "must be >= batch_size > 0")
+        need(0 <= self.eps_end <= self.eps_start <= 1 and 0 < self.eps_fraction <= 1, "eps_*", "need 0 <= eps_end <= eps_start <= 1")
+        need(len(self.curriculum) >= 1 and all(s.vehicles >= 0 and s.steps >= 0 for s in self.curriculum), "curriculum",
+             "needs stages with vehicles >= 0 and steps >= 0")
+        need(self.curriculum_mode in ("steps", "success"), "curriculum_mode", "must be 'steps' or 'success'")
+        need(self.target_update >= 1 and self.train_every >= 1, "target_update/train_every", "must be >= 1")
+
+    def encoder_path(self) -> Path:
+        if self.encoder:
+            return Path(self.encoder)
+        return Path(self.vae_dir) / heads_name(METHODS[self.method][0]) / "vae.pt"
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device: {name!r} requested but CUDA is not available")
+    return torch.device(name)
+
+
+def epsilon_at(cfg: DQNConfig, step: int) -> float:
+    frac = min(1.0, step / max(1.0, cfg.eps_fraction * cfg.total_steps))
+    return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
+
+
+class Curriculum:
+    """Stage bookkeeping; ``update`` returns the vehicle count when the stage changes."""
+
+    def __init__(self, cfg: DQNConfig):
+        self.cfg = cfg
+        self.stage = 0
+        self.stage_start = 0
+        self.recent: list[bool] = []
+
+    @property
+    def vehicles(self) -> int:
+        return self.cfg.curriculum[self.stage].vehicles
+
+    def update(self, step: int, successes: list[bool]) -> int | None:
+        self.recent = (self.recent + list(successes))[-self.cfg.success_window:]
+        st = self.cfg.curriculum[self.stage]
+        if self.stage == len(self.cfg.curriculum) - 1:
+            return None
+        done = step - self.stage_start >= st.steps
+        if self.cfg.curriculum_mode == "success":
+            rate = np.mean(self.recent) if len(self.recent) >= self.cfg.success_window else 0.0
+            done = done and rate >= self.cfg.success_threshold
+        if done:
+            self.stage += 1
+            self.stage_start = step
+            self.recent = []
+            return self.vehicles
+        return None
+
+    def state_dict(self):
+        return {"stage": self.stage, "stage_start": self.stage_start, "recent": list(map(bool, self.recent))}
+
+    def load_state_dict(self, st):
+        self.stage, self.stage_start, self.recent = int(st["stage"]), int(st["stage_start"]), list(st["recent"])
+
+
+def env_kwargs(cfg: DQNConfig, vehicles: int) -> dict:
+    kw = dict(cfg.env)
+    if cfg.episode_length_s is not None:
+        kw["sim"] = {**kw.get("sim", {}), "episode_length_s": cfg.episode_length_s}
+    return dict(scenario=cfg.scenario, vehicles=vehicles, aggressive=cfg.aggressive, control=cfg.control, **kw)
+
+
+def _make_env(kwargs: dict):
+    def thunk():
+        import sumo_bev
+
+        return sumo_bev.make(**kwargs)
+
+    return thunk
+
+
+def make_vector_env(kwargs: dict, num_envs: int):
+    """num_envs sumo_bev envs: in-process for 1, one process each (AsyncVectorEnv, spawn) otherwise."""
+    import gymnasium as gym
+
+    fns = [_make_env(kwargs) for _ in range(num_envs)]
+    if num_envs == 1:
+        return gym.vector.SyncVectorEnv(fns)
+    return gym.vector.AsyncVectorEnv(fns, context="spawn")
+
+
+def save_atomic(obj, path: Path):
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+class CSVLog:
+    """Append-only CSV; on resume rows beyond the checkpoint's step are dropped."""
+
+    def __init__(self, path: Path, columns: list[str], keep_until_step: int | None):
+        self.path, self.columns = path, columns
+        rows = []
+        if keep_until_step is not None and path.is_file():
+            with path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(float(r["step"])) <= keep_until_step]
+        with path.open("w", newline="") as f:
+            w = csv.DictWriter(f, columns)
+            w.writeheader()
+            w.writerows(rows)
+        self.f = path.open("a", newline="")
+        self.w = csv.DictWriter(self.f, columns)
+
+    def write(self, row: dict):
+        self.w.writerow({k: row.get(k, "") for k in self.columns})
+        self.f.flush()
+
+    def close(self):
+        self.f.close()
+
+
+EPISODE_COLUMNS = ["step", "episode", "env", "reward", "length", "success", "crash", "off_road", "red_lights", "stage",
+                   "vehicles", "epsilon"]
+TRAIN_COLUMNS = ["step", "td_loss", "q_mean", "epsilon", "stage", "vehicles", "steps_per_s", "episodes"]
+
+
+def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: int | None = None) -> dict:
+    """Train; returns a summary. resume None = continue OUT/checkpoint.pt if it exists."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    from training.agents import DQNAgent, ReplayBuffer
+    from training.latent_env import FrozenRepresentation, LatentVectorObservation
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ck_path = out / "checkpoint.pt"
+    if resume is True and not ck_path.is_file():
+        raise FileNotFoundError(f"--resume given but {ck_path} does not exist")
+    ck = torch.load(ck_path, map_location="cpu", weights_only=True) if (resume is not False and ck_path.is_file()) else None
+    if ck is not None:
+        saved = from_dict(DQNConfig, ck["config"])
+        diff = [k for k, v in to_dict(saved).items() if k not in ("total_steps", "device", "progress", "log_every",
+                                                                  "checkpoint_every", "torch_threads") and to_dict(cfg)[k] != v]
+        if diff:
+            raise ConfigError(f"{ck_path}: the run was started with other settings (fields: {', '.join(diff)}); "
+                              f"use another --out or the same settings")
+    write_yaml(cfg, out / "config.yaml")
+
+    # seeding
+    random.seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    device = resolve_device(cfg.device)
+    if cfg.torch_threads > 0 or cfg.num_envs > 1:
+        torch.set_num_threads(cfg.torch_threads or 1)
+
+    # frozen representation (fails early on a missing or mismatched encoder)
+    heads, use_h = METHODS[cfg.method]
+    enc_path = cfg.encoder_path()
+    if not enc_path.is_file():
+        raise FileNotFoundError(f"encoder checkpoint for method {cfg.method!r} not found: {enc_path} "
+                                f"(train it with: python -m training.vae --heads {','.join(heads)} --out {enc_path.parent})")
+    rep = FrozenRepresentation(enc_path, use_hazard=use_h, device=str(device), hazard_scale=cfg.hazard_scale)
+    if set(rep.heads) != set(heads):
+        raise ValueError(f"{enc_path}: method {cfg.method!r} needs a VAE with heads {list(heads)}, this one has {list(rep.heads)}")
+
+    # agent, replay, curriculum
+    curriculum = Curriculum(cfg)
+    base_envs = make_vector_env(env_kwargs(cfg, cfg.curriculum[0].vehicles), cfg.num_envs)
+    envs = LatentVectorObservation(base_envs, rep)
+    n_actions = int(envs.single_action_space.n)
+    agent = DQNAgent(rep.state_dim, n_actions, cfg.hidden, cfg.lr, cfg.gamma, cfg.double_dqn, device=device)
+    buffer = ReplayBuffer(cfg.buffer_size, rep.state_dim)
+    step, episodes, updates = 0, 0, 0
+    if ck is not None:
+        agent.load_state_dict(ck["agent"])
+        curriculum.load_state_dict(ck["curriculum"])
+        step, episodes, updates = int(ck["step"]), int(ck["episodes"]), int(ck["updates"])
+        rng = np.random.default_rng()
+        rng.bit_generator.state = json.loads(ck["rng"])
+        torch.set_rng_state(ck["torch_rng"])
+        rp = out / "replay.npz"
+        if cfg.save_replay and rp.is_file():
+            with np.load(rp, allow_pickle=False) as z:
+                buffer.load_state_dict({k: z[k] for k in z.files})
+    ep_log = CSVLog(out / "episodes.csv", EPISODE_COLUMNS, step if ck is not None else None)
+    tr_log = CSVLog(out / "train.csv", TRAIN_COLUMNS, step if ck is not None else None)
+    tb = SummaryWriter(str(out / "tb"))
+    if curriculum.vehicles != cfg.curriculum[0].vehicles:
+        base_envs.call("set_traffic", vehicles=curriculum.vehicles)
+
+    def checkpoint():
+        save_atomic({"agent": agent.state_dict(), "curriculum": curriculum.state_dict(), "step": step,
+                     "episodes": episodes, "updates": updates, "config": to_dict(cfg),
+                     "rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
+                     "encoder": str(enc_path), "method": cfg.method, "state_dim": rep.state_dim,
+                     "n_actions": n_actions, "control": cfg.control, "hidden": list(cfg.hidden)}, ck_path)
+        if cfg.save_replay:
+            tmp = out / f".replay.{os.getpid()}.tmp.npz"
+            np.savez(tmp, **{k: np.asarray(v) for k, v in buffer.state_dict().items()})
+            os.replace(tmp, out / "replay.npz")
+
+    # the loop
+    obs, _ = envs.reset(seed=int(rng.integers(0, 2**30)))
+    n = cfg.num_envs
+    prev_done = np.zeros(n, bool)
+    ep_reward, ep_len = np.zeros(n), np.zeros(n, int)
+    last = {"td_loss": float("nan"), "q_mean": float("nan")}
+    t0, step0 = time.time(), step
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.total_steps, initial=step, unit="step", desc=f"dqn {cfg.method}", dynamic_ncols=True)
+    next_ck = (step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    next_log = (step // cfg.log_every + 1) * cfg.log_every
+    stop = min(cfg.total_steps, _stop_at_step or cfg.total_steps)
+    try:
+        while step < stop:
+            eps = epsilon_at(cfg, step)
+            actions = agent.act(obs, eps, rng) if step >= cfg.learning_starts else rng.integers(0, n_actions, n)
+            next_obs, reward, term, trunc, info = envs.step(actions)
+            valid = ~prev_done  # NEXT_STEP autoreset: the step after an ending only resets that env
+            if valid.any():
+                buffer.add(obs[valid], actions[valid], reward[valid], next_obs[valid], term[valid])
+            done = (term | trunc) & valid
+            ep_reward[valid] += reward[valid]
+            ep_len[valid] += 1
+            step += int(valid.sum())
+            successes = []
+            for i in np.nonzero(done)[0]:
+                ev = info.get("events", {})
+                stats = info.get("episode_stats", {})
+                success = bool(ev.get("goal_reached", np.zeros(n, bool))[i])
+                row = {"step": step, "episode": episodes, "env": int(i), "reward": round(float(ep_reward[i]), 3),
+                       "length": int(ep_len[i]), "success": int(success), "crash": int(bool(ev.get("collision", np.zeros(n))[i])),
+                       "off_road": int(bool(ev.get("off_road", np.zeros(n))[i])),
+                       "red_lights": int(stats.get("red_lights", np.zeros(n, int))[i]), "stage": curriculum.stage,
+                       "vehicles": curriculum.vehicles, "epsilon": round(eps, 4)}
+                ep_log.write(row)
+                for k in ("reward", "length", "success", "crash", "red_lights"):
+                    tb.add_scalar(f"episode/{k}", row[k], step)
+                successes.append(success)
+                episodes += 1
+                ep_reward[i], ep_len[i] = 0.0, 0
+            changed = curriculum.update(step, successes)
+            if changed is not None:
+                base_envs.call("set_traffic", vehicles=changed)
+                tb.add_scalar("curriculum/vehicles", changed, step)
+            prev_done = term | trunc
+            obs = next_obs
+            if step >= cfg.learning_starts and buffer.size >= cfg.batch_size:
+                updates += 1
+                if updates % cfg.train_every == 0:
+                    last = agent.update(buffer.sample(cfg.batch_size, rng))
+                if updates % max(1, cfg.target_update // n) == 0:
+                    agent.sync_target()
+            if bar is not None:
+                bar.update(int(valid.sum()))
+            if step >= next_log:
+                sps = (step - step0) / max(time.time() - t0, 1e-9)
+                row = {"step": step, **{k: round(v, 5) for k, v in last.items()}, "epsilon": round(eps, 4),
+                       "stage": curriculum.stage, "vehicles": curriculum.vehicles, "steps_per_s": round(sps, 1),
+                       "episodes": episodes}
+                tr_log.write(row)
+                for k in ("td_loss", "q_mean", "epsilon", "steps_per_s"):
+                    tb.add_scalar(f"train/{k}", row[k], step)
+                next_log += cfg.log_every
+            if step >= next_ck:
+                checkpoint()
+                next_ck += cfg.checkpoint_every
+    finally:
+        if bar is not None:
+            bar.close()
+        ep_log.close()
+        tr_log.close()
+        tb.close()
+    checkpoint()
+    if step >= cfg.total_steps:
+        save_atomic({"q": agent.q.state_dict(), "config": to_dict(cfg), "state_dim": rep.state_dim,
+                     "n_actions": n_actions, "encoder": str(enc_path), "method": cfg.method, "control": cfg.control,
+                     "hidden": list(cfg.hidden)}, out / "policy.pt")
+    envs.close()
+    summary = {"steps": step, "episodes": episodes, "updates": updates, "stage": curriculum.stage,
+               "steps_per_s": (step - step0) / max(time.time() - t0, 1e-9), "out": str(out)}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def make_config(file=None, **overrides) -> DQNConfig:
+    data = load_yaml(file) if file else {}
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    return from_dict(DQNConfig, data)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m training.dqn", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", help="DQNConfig YAML")
+    ap.add_argument("--out", required=True, help="run directory (resumed if it holds checkpoint.pt)")
+    ap.add_argument("--scenario")
+    ap.add_argument("--method", help=f"one of {', '.join(METHODS)}")
+    ap.add_argument("--control", choices=["full", "speed"])
+    ap.add_argument("--encoder", help="VAE checkpoint (default: {vae_dir}/{heads}/vae.pt)")
+    ap.add_argument("--vae-dir", dest="vae_dir")
+    ap.add_argument("--steps", dest="total_steps", type=int)
+    ap.add_argument("--num-envs", dest="num_envs", type=int)
+    ap.add_argument("--seed", type=int)
+    ap.add_argument("--aggressive", type=float)
+    ap.add_argument("--device")
+    ap.add_argument("--double", dest="double_dqn", action="store_true", default=None)
+    ap.add_argument("--resume", action="store_true", help="require and continue OUT/checkpoint.pt")
+    a = ap.parse_args(argv)
+    try:
+        over = {k: getattr(a, k) for k in ("scenario", "method", "control", "encoder", "vae_dir", "total_steps",
+                                           "num_envs", "seed", "aggressive", "device", "double_dqn")}
+        cfg = make_config(a.config, **over)
+        summary = train(cfg, a.out, resume=True if a.resume else None)
+        print(json.dumps(summary, indent=1))
+    except (ConfigError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""The paper's RL state: s = (mu_z, h) from a frozen multi-head VAE (§IV-C, §IV-D).
+
+* ``hazard(route, pred)``: h = -scale * sum_i (route_i - pred_i)^2 / 2 over the pixels
+  (paper eq. 9), with route = the BEV's route channel / 255 and pred = sigmoid of the
+  prediction head's logits at z = mu, both in [0, 1]. ``scale`` defaults to 1 / (H*W), i.e.
+  the per-pixel mean instead of the sum: the same signal, in [-0.5, 0], so it sits on the
+  scale of the latent means as a DQN input. ``hazard_scale=1.0`` gives the paper's raw sum.
+* :class:`FrozenRepresentation`: encoder (+ prediction head when the hazard is used) from a
+  VAE checkpoint, eval mode, no gradients; maps uint8 BEV batches to float32 states.
+* :class:`LatentObservation` (one env) and :class:`LatentVectorObservation` (vector env:
+  all environments' observations are encoded in one batch) replace the BEV observation by
+  the state, ``(latent_dim + 1,)`` with the hazard, ``(latent_dim,)`` without (baselines).
+  The last BEV stays available as ``wrapper.last_bev`` for recording.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from sumo_bev import channels
+
+ROUTE = channels.INDEX["route"]
+
+
+def hazard(route, pred, scale: float | None = None):
+    """h = -scale * sum_i (route_i - pred_i)^2 / 2 per image; route, pred in [0, 1], shape (..., H, W).
+
+    Works on numpy arrays and torch tensors; scale None = 1 / (H*W).
+    """
+    if scale is None:
+        scale = 1.0 / (route.shape[-1] * route.shape[-2])
+    d = route - pred
+    return -scale * 0.5 * (d * d).sum(axis=(-2, -1)) if isinstance(d, np.ndarray) else \
+        -scale * 0.5 * (d * d).sum(dim=(-2, -1))
+
+
+class FrozenRepresentation:
+    """uint8 BEV (B, 11, H, W) -> float32 states (B, latent_dim [+1]) with a frozen VAE."""
+
+    def __init__(self, checkpoint, use_hazard: bool = True, device: str = "cpu", hazard_scale: float | None = None):
+        from training.models import MultiHeadVAE
+        from training.vae import VAEConfig, load_checkpoint
+        from sumo_bev.config import from_dict
+
+        path = Path(checkpoint)
+        if not path.is_file():
+            raise FileNotFoundError(f"encoder checkpoint not found: {path}")
+        self.device = torch.device(device)
+        ck = load_checkpoint(path, map_location=self.device)
+        try:
+            channels.check_spec(ck.get("channel_spec"), str(path))
+        except ValueError as e:
+            raise ValueError(str(e)) from None
+        cfg = from_dict(VAEConfig, ck["config"], str(path))
+        c, h, w = ck["input_shape"]
+        heads = tuple(cfg.heads) if not isinstance(cfg.heads, str) else tuple(cfg.heads.split(","))
+        if use_hazard and "pred" not in heads:
+            raise ValueError(f"{path}: the hazard needs a prediction head, but this VAE has heads {list(heads)}")
+        model = MultiHeadVAE(heads, c, cfg.latent_dim, cfg.channels, h, w)
+        model.load_state_dict(ck["model"])
+        model.to(self.device).eval().requires_grad_(False)
+        self.encoder = model.encoder
+        self.pred_head = model.decoders["pred"] if use_hazard else None
+        self.use_hazard = use_hazard
+        self.latent_dim = cfg.latent_dim
+        self.input_shape = (c, h, w)
+        self.hazard_scale = hazard_scale
+        self.heads = heads
+        self.checkpoint = str(path)
+        self.model = model
+
+    @property
+    def state_dim(self) -> int:
+        return self.latent_dim + (1 if self.use_hazard else 0)
+
+    @torch.no_grad()
+    def __call__(self, bev: np.ndarray) -> np.ndarray:
+        x = torch.as_tensor(np.ascontiguousarray(bev))
+        if x.dim() == 3:
+            x = x.unsqueeze(0)
+        if tuple(x.shape[1:]) != self.input_shape:
+            raise ValueError(f"observation shape {tuple(x.shape[1:])} does not match the encoder's input {self.input_shape} "
+                             f"({self.checkpoint})")
+        x = x.to(self.device).float().mul_(1.0 / 255.0)
+        mu, _ = self.encoder(x)
+        mu = mu.float()
+        if not self.use_hazard:
+            return mu.cpu().numpy()
+        pred = torch.sigmoid(self.pred_head(mu).float())[:, 0]
+        h = hazard(x[:, ROUTE], pred, self.hazard_scale)
+        return torch.cat([mu, h[:, None]], dim=1).cpu().numpy()
+
+
+def _box(dim: int) -> gym.spaces.Box:
+    return gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+
+
+class LatentObservation(gym.ObservationWrapper):
+    """One env: BEV observation -> (mu_z[, h]) float32."""
+
+    def __init__(self, env: gym.Env, rep: FrozenRepresentation):
+        super().__init__(env)
+        self.rep = rep
+        self.observation_space = _box(rep.state_dim)
+        self.last_bev = None
+
+    def observation(self, obs):
+        self.last_bev = obs
+        return self.rep(obs)[0]
+
+
+class LatentVectorObservation(gym.vector.VectorObservationWrapper):
+    """Vector env: every environment's BEV encoded in one batch -> (num_envs, state_dim) float32."""
+
+    def __init__(self, env: gym.vector.VectorEnv, rep: FrozenRepresentation):
+        super().__init__(env)
+        self.rep = rep
+        self.single_observation_space = _box(rep.state_dim)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, env.num_envs)
+        self.last_bev = None
+
+    def observations(self, observations):
+        self.last_bev = observations
+        return self.rep(observations)
