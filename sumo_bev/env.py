@@ -152,7 +152,8 @@ class SumoBEVEnv(gym.Env):
         self.other_ids, self.others = self.bridge.others(ids)
         self.tls = self.bridge.tls_states() if self.nm.tls_ids else {}
         self._hist_others.append(self.others)
-        self._hist_ego.append(self.ego.pose)
+        e = self.cfg.ego
+        self._hist_ego.append(Boxes(self.ego.pose[None], np.array([e.length_m]), np.array([e.width_m])))
 
     def step(self, action):
         if not self._active:
@@ -228,7 +229,7 @@ class SumoBEVEnv(gym.Env):
         ho, he = self._hist_others, self._hist_ego
         n = len(ho) - 1  # frames before now
         others = [ho[-1 - a] for a in self._ages if a <= n]
-        ego = np.array([he[-1 - a] for a in self._ages if a <= n]).reshape(-1, 3)
+        ego = [he[-1 - a] for a in self._ages if a <= n]
         return others, ego
 
     def _render_obs(self, renderer: BEVRenderer) -> np.ndarray:

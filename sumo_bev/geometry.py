@@ -44,6 +44,10 @@ def wrap_angle(a):
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+_SX = np.array([1.0, 1.0, -1.0, -1.0])
+_SY = np.array([1.0, -1.0, -1.0, 1.0])
+
+
 def box_corners(poses, length, width):
     """Corners of oriented boxes, world frame.
 
@@ -51,15 +55,13 @@ def box_corners(poses, length, width):
     Returns (N,4,2): front-left, front-right, rear-right, rear-left.
     """
     poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    hl = 0.5 * np.broadcast_to(np.asarray(length, dtype=np.float64), c.shape)
-    hw = 0.5 * np.broadcast_to(np.asarray(width, dtype=np.float64), c.shape)
-    # local corner offsets (forward, left)
-    fx = np.stack([hl, hl, -hl, -hl], axis=1)
-    ly = np.stack([hw, -hw, -hw, hw], axis=1)
-    x = poses[:, 0:1] + fx * c[:, None] - ly * s[:, None]
-    y = poses[:, 1:2] + fx * s[:, None] + ly * c[:, None]
-    return np.stack([x, y], axis=-1)
+    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+    fx = (0.5 * np.asarray(length, dtype=np.float64)).reshape(-1, 1) * _SX  # forward offsets (N,4)
+    ly = (0.5 * np.asarray(width, dtype=np.float64)).reshape(-1, 1) * _SY   # left offsets (N,4)
+    out = np.empty((len(poses), 4, 2))
+    out[:, :, 0] = poses[:, 0:1] + fx * c - ly * s
+    out[:, :, 1] = poses[:, 1:2] + fx * s + ly * c
+    return out
 
 
 def obb_overlap(ego_pose, ego_length, ego_width, poses, lengths, widths):
@@ -73,12 +75,14 @@ def obb_overlap(ego_pose, ego_length, ego_width, poses, lengths, widths):
     ego = box_corners(np.asarray(ego_pose, dtype=np.float64)[None], ego_length, ego_width)[0]  # (4,2)
     others = box_corners(poses, lengths, widths)  # (N,4,2)
     ey = float(ego_pose[2])
-    ego_axes = np.array([[math.cos(ey), math.sin(ey)], [-math.sin(ey), math.cos(ey)]])  # (2,2)
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    other_axes = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], axis=1)  # (N,2,2)
-    axes = np.concatenate([np.broadcast_to(ego_axes, (len(poses), 2, 2)), other_axes], axis=1)  # (N,4,2)
-    pe = np.einsum("nak,ck->nac", axes, ego)  # (N,4 axes,4 corners)
-    po = np.einsum("nak,nck->nac", axes, others)
+    axes = np.empty((len(poses), 4, 2))  # ego's two axes, then each other box's two
+    axes[:, 0] = (math.cos(ey), math.sin(ey))
+    axes[:, 1] = (-math.sin(ey), math.cos(ey))
+    axes[:, 2, 0], axes[:, 2, 1] = c, s
+    axes[:, 3, 0], axes[:, 3, 1] = -s, c
+    pe = axes @ ego.T  # (N, 4 axes, 4 corners)
+    po = axes @ others.transpose(0, 2, 1)
     separated = (pe.max(-1) < po.min(-1)) | (po.max(-1) < pe.min(-1))
     return ~separated.any(axis=1)
 

@@ -49,6 +49,15 @@ class Boxes:
         m = d2 < radius * radius
         return Boxes(self.poses[m], self.length[m], self.width[m])
 
+    def shrunk_corners(self, shrink: float) -> np.ndarray:
+        """(N,4,2) world corners of the boxes made `shrink` m shorter and narrower (cached per value)."""
+        cache = self.__dict__.setdefault("_corners", {})
+        c = cache.get(shrink)
+        if c is None:
+            c = cache[shrink] = box_corners(self.poses, np.maximum(self.length - shrink, 0.5 * shrink),
+                                            np.maximum(self.width - shrink, 0.5 * shrink))
+        return c
+
 
 class StaticMap:
     """Road, lane lines and lane centres of a network, rendered once in world coordinates.
@@ -141,6 +150,16 @@ class BEVRenderer:
         return np.array([[s / m, -c / m, self.cfg.side_m / m + (-s * ex + c * ey) / m],
                          [-c / m, -s / m, self.cfg.ahead_m / m + (c * ex + s * ey) / m]])
 
+    def pixel_to_world(self, ego_pose) -> np.ndarray:
+        """3x3 affine: continuous BEV pixel (col, row, 1) -> world (x, y, 1); inverse of world_to_pixel."""
+        ex, ey, yaw = float(ego_pose[0]), float(ego_pose[1]), float(ego_pose[2])
+        c, s, m = math.cos(yaw), math.sin(yaw), self.mpp
+        # x_fwd = ahead - row*m, y_left = side - col*m; world = ego + x_fwd*(c, s) + y_left*(-s, c)
+        a, sd = self.cfg.ahead_m, self.cfg.side_m
+        return np.array([[s * m, -c * m, ex + a * c - sd * s],
+                         [-c * m, -s * m, ey + a * s + sd * c],
+                         [0.0, 0.0, 1.0]])
+
     def pixel_of(self, ego_pose, xy) -> np.ndarray:
         """Continuous (col, row) of world points (N,2) in the BEV of `ego_pose`."""
         A = self.world_to_pixel(ego_pose)
@@ -149,8 +168,9 @@ class BEVRenderer:
 
     def _draw_pts(self, A, pts) -> np.ndarray:
         """World points (..., 2) -> int32 cv2 coordinates (pixel centres, SHIFT bits)."""
-        p = pts @ A[:, :2].T + (A[:, 2] - 0.5)
-        return np.round(p * SCALE).astype(np.int32)
+        pts = np.asarray(pts)
+        p = pts.reshape(-1, 2) @ (A[:, :2].T * SCALE) + (A[:, 2] - 0.5) * SCALE
+        return np.rint(p, out=p).astype(np.int32).reshape(pts.shape)
 
     def _boxes(self, img, A, boxes: Boxes, value: int):
         self._box_groups(A, [(img, value, boxes)], None)
@@ -164,24 +184,23 @@ class BEVRenderer:
         groups = [g for g in groups if len(g[2])]
         if not groups:
             return
-        poses = np.concatenate([g[2].poses for g in groups])
-        length = np.concatenate([g[2].length for g in groups])
-        width = np.concatenate([g[2].width for g in groups])
-        owner = np.repeat(np.arange(len(groups)), [len(g[2]) for g in groups])
-        if centre is not None:
-            keep = (poses[:, 0] - centre[0]) ** 2 + (poses[:, 1] - centre[1]) ** 2 < self.cull_radius ** 2
-            poses, length, width, owner = poses[keep], length[keep], width[keep], owner[keep]
-            if len(poses) == 0:
-                return
         # fillPoly lights every pixel an edge touches: shrink by one pixel (half each side) so the
-        # drawn area matches the box's true area
+        # drawn area matches the box's true area. World corners are cached on the Boxes, so
+        # history frames cost only their transform.
         shrink = self.mpp
-        pts = self._draw_pts(A, box_corners(poses, np.maximum(length - shrink, 0.5 * shrink),
-                                            np.maximum(width - shrink, 0.5 * shrink)))
+        corners = np.concatenate([g[2].shrunk_corners(shrink) for g in groups])
+        owner = np.repeat(np.arange(len(groups)), [len(g[2]) for g in groups])
+        if centre is not None:  # square cull around the centre on one corner of each box
+            R = self.cull_radius
+            keep = (np.abs(corners[:, 0, 0] - centre[0]) < R) & (np.abs(corners[:, 0, 1] - centre[1]) < R)
+            corners, owner = corners[keep], owner[keep]
+            if len(owner) == 0:
+                return
+        pts = self._draw_pts(A, corners)
         bounds = np.searchsorted(owner, np.arange(len(groups) + 1))
         for k, (img, value, _) in enumerate(groups):
             if bounds[k + 1] > bounds[k]:
-                cv2.fillPoly(img, list(pts[bounds[k]:bounds[k + 1]]), int(value), cv2.LINE_8, SHIFT)
+                cv2.fillPoly(img, pts[bounds[k]:bounds[k + 1]], int(value), cv2.LINE_8, SHIFT)
 
     # ---- frame --------------------------------------------------------------------
     def render(self, ego_pose, ego_size, others: Boxes, others_history: list[Boxes], ego_history: np.ndarray,
@@ -190,7 +209,8 @@ class BEVRenderer:
 
         ego_pose: (3,) world centre pose; ego_size: (length, width) m; others: vehicles now;
         others_history: vehicles at past times, oldest first, excluding now (one entry per
-        history frame to draw); ego_history: (K,3) ego poses, oldest first, excluding now;
+        history frame to draw); ego_history: (K,3) ego poses or K one-box Boxes, oldest first,
+        excluding now;
         route_xy: (M,2) route centre line; tls_states: signal id -> state string.
         """
         H, W = self.H, self.W
@@ -200,8 +220,7 @@ class BEVRenderer:
             out[3:] = 0
         A = self.world_to_pixel(ego_pose)
         # static: dst pixel index -> continuous (+0.5) -> world -> static continuous -> static index (-0.5)
-        A3 = np.vstack([A, [0, 0, 1]])
-        M = self._w2s @ np.linalg.inv(A3)
+        M = self._w2s @ self.pixel_to_world(ego_pose)
         M[:2, 2] += M[:2, 0] * 0.5 + M[:2, 1] * 0.5 - 0.5
         warped = cv2.warpAffine(self.static.image, M[:2], (W, H), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -217,9 +236,15 @@ class BEVRenderer:
         n_hist, K = len(others_history), len(ego_history)
         groups = [(hist_img, _fade(k, n_hist), past) for k, past in enumerate(others_history)]
         groups.append((out[INDEX["vehicles"]], 255, others))
-        if K:
-            eh = np.asarray(ego_history, dtype=np.float64).reshape(-1, 3)
-            groups += [(eh_img, _fade(k, K), Boxes(eh[k:k + 1], np.array([L]), np.array([Wd]))) for k in range(K)]
+        if K and isinstance(ego_history[0], Boxes):  # already boxes (their corners cached across frames)
+            groups += [(eh_img, _fade(k, K), b) for k, b in enumerate(ego_history)]
+        elif K:
+            eh = Boxes(np.asarray(ego_history, dtype=np.float64).reshape(-1, 3), np.full(K, L), np.full(K, Wd))
+            corners = eh.shrunk_corners(self.mpp)
+            for k in range(K):
+                b = Boxes(eh.poses[k:k + 1], eh.length[k:k + 1], eh.width[k:k + 1])
+                b.__dict__["_corners"] = {self.mpp: corners[k:k + 1]}
+                groups.append((eh_img, _fade(k, K), b))
         self._box_groups(A, groups, xy)
         key = (L, Wd)
         if key not in self._ego_cache:
