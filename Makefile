@@ -5,8 +5,25 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 SCENARIO ?= intersection5
 VEHICLES ?= 100
+FRAMES   ?= 20000
+WORKERS  ?= 2
+EXECUTOR ?= local
+DATA     ?= data/bev
+HEADS    ?= rec,plan,pred
+PROFILE  ?= cpu
+METHOD   ?= ours
+CONTROL  ?= full
+SEED     ?= 0
+STEPS    ?= 100000
+DEVICE   ?= auto
+AGGRESSIVE ?= 0.2
+EPISODES ?= 100
+RUNS     ?= 3
+comma := ,
+HEADS_NAME = $(subst $(comma),_,$(HEADS))
+POLICIES = $(wildcard runs/rl/$(SCENARIO)/$(METHOD)/seed*/policy.pt)
 
-.PHONY: help setup nets test demo bench clean
+.PHONY: help setup nets test demo demo-env bench clean dataset train-vae train-rl evaluate generalise curves reproduce
 
 help:
 	@echo "make setup   - create $(VENV) and install sumo-bev with SUMO, torch and test tools"
@@ -14,11 +31,18 @@ help:
 	@echo "make demo    - set up if needed, then record a short episode under runs/demo/"
 	@echo "make bench   - set up if needed, then print the speed benchmark as JSON"
 	@echo "make nets    - build (netconvert) and check the shipped scenarios"
+	@echo "make dataset [FRAMES=20000 WORKERS=2 EXECUTOR=local|ray]  - BEV dataset under $(DATA)"
+	@echo "make train-vae [HEADS=rec,plan,pred PROFILE=cpu|paper]    - multi-head VAE under runs/vae/<heads>"
+	@echo "make train-rl SCENARIO=intersection5 [METHOD=ours CONTROL=full|speed SEED=0 STEPS=100000]"
+	@echo "make evaluate SCENARIO=... METHOD=... [AGGRESSIVE=0.5 RUNS=3 EPISODES=100]  - paper tables under runs/eval/ (control: the policy's)"
+	@echo "make generalise [METHOD=...]  - intersection5 agents on intersection4 (paper Table IV)"
+	@echo "make curves   - learning curves of every run under runs/rl"
+	@echo "make reproduce [PROFILE=cpu|paper]  - the paper's experiments end to end"
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[test,ray]'
 	$(MAKE) --no-print-directory nets
 	touch $(STAMP)
 
@@ -34,6 +58,36 @@ test: $(STAMP)
 
 demo: $(STAMP)
 	$(PY) -m sumo_bev.demo --scenario $(SCENARIO) --vehicles $(VEHICLES) --out runs/demo
+	$(PY) -m evaluation.pipeline --profile demo --root runs/demo/pipeline --device $(DEVICE)
+
+demo-env: $(STAMP)
+	$(PY) -m sumo_bev.demo --scenario $(SCENARIO) --vehicles $(VEHICLES) --out runs/demo
+
+dataset: $(STAMP)
+	$(PY) -m sumo_bev.dataset build $(DATA) --frames $(FRAMES) --workers $(WORKERS) --executor $(EXECUTOR)
+	$(PY) -m sumo_bev.dataset inspect $(DATA)
+
+train-vae: $(STAMP)
+	$(PY) -m training.vae --data $(DATA) --heads $(HEADS) --profile $(PROFILE) --device $(DEVICE) --out runs/vae/$(HEADS_NAME)
+
+train-rl: $(STAMP)
+	$(PY) -m training.dqn --scenario $(SCENARIO) --method $(METHOD) --control $(CONTROL) --seed $(SEED) \
+	    --steps $(STEPS) --device $(DEVICE) --aggressive $(AGGRESSIVE) --out runs/rl/$(SCENARIO)/$(METHOD)/seed$(SEED)
+
+evaluate: $(STAMP)
+	$(PY) -m evaluation.evaluate $(addprefix --policy ,$(POLICIES)) --scenario $(SCENARIO) \
+	    --aggressive $(AGGRESSIVE) --runs $(RUNS) --episodes $(EPISODES) --device $(DEVICE) --out runs/eval/$(SCENARIO)
+
+generalise: $(STAMP)
+	$(PY) -m evaluation.generalise $(addprefix --policy ,$(wildcard runs/rl/intersection5/$(METHOD)/seed*/policy.pt)) \
+	    --aggressive $(AGGRESSIVE) --runs $(RUNS) --episodes $(EPISODES) --device $(DEVICE) \
+	    --out runs/eval/generalise
+
+curves: $(STAMP)
+	$(PY) -m evaluation.curves --runs runs/rl --out runs/eval/curves.png
+
+reproduce: $(STAMP)
+	$(PY) -m evaluation.pipeline --profile $(PROFILE) --device $(DEVICE)
 
 bench: $(STAMP)
 	$(PY) -m sumo_bev.bench --json

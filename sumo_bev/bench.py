@@ -38,6 +38,7 @@ import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -289,6 +290,83 @@ def results(args) -> list[dict]:
         log(f"[{k}/{len(configs)}] {s} x {n}: raw {row['raw_steps_per_s']:.0f}/s, env {row['env_steps_per_s']:.0f}/s "
             f"(x{row['env_over_raw']:.2f}); ms/step " + " ".join(f"{p}={ms[p]:.3f}" for p in SUMMARY)
             + f"; {time.perf_counter() - t0:.1f} s")
+    return out
+
+
+@section("dataset")
+def dataset_section(args) -> dict:
+    """Dataset builder frames/s with 1 and 2 worker processes (default DatasetConfig, whole shards)."""
+    import shutil
+    import tempfile
+
+    from .dataset import DatasetConfig, build
+
+    out = {}
+    for workers in (1, 2):
+        tmp = tempfile.mkdtemp(prefix="sumo-bev-bench-ds-")
+        try:
+            cfg = DatasetConfig(episodes_per_shard=2)
+            t0 = time.perf_counter()
+            man = build(tmp, cfg, workers=workers, progress=False, max_shards=2 * workers)
+            dt = time.perf_counter() - t0
+            out[f"frames_per_s_{workers}_worker{'s' if workers > 1 else ''}"] = round(man["frames"] / dt, 1)
+            out[f"frames_{workers}"] = man["frames"]
+            log(f"dataset: {workers} worker(s): {man['frames']} frames in {dt:.1f} s")
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    out["note"] = "wall time of whole builds (process start, SUMO warm-up, rendering, HDF5 writes), 2 shards per worker"
+    return out
+
+
+@section("vae")
+def vae_section(args) -> dict:
+    """CPU-profile VAE training img/s with the real loader vs tensors in memory; encoder latency."""
+    from training.vae import bench as vae_bench
+
+    return _round(vae_bench())
+
+
+@section("agent")
+def agent_section(args) -> dict:
+    """Closed-loop DQN agent steps/s on intersection5 at 100 vehicles (env + encoder + DQN update)."""
+    import shutil
+    import tempfile
+
+    from training.dqn import DQNConfig, Stage, train
+    from training.vae import write_untrained_checkpoint
+
+    tmp = Path(tempfile.mkdtemp(prefix="sumo-bev-bench-agent-"))
+    out = {}
+    try:
+        enc = tmp / "vae.pt"
+        write_untrained_checkpoint(enc, heads=("rec", "plan", "pred"), profile="cpu")  # speed does not need training
+        for n in (1, 2):
+            timer = PartTimer()
+
+            def instrument(venv):
+                for e in getattr(venv, "envs", []):  # in-process envs only (num_envs=1)
+                    timer.wrap(e.unwrapped.bridge, "step", "sumo")
+                    timer.wrap(e.unwrapped.renderer, "render", "raster")
+
+            steps = max(200, args.steps // 5)
+            cfg = DQNConfig(scenario="intersection5", method="ours", encoder=str(enc), total_steps=steps, num_envs=n,
+                            learning_starts=min(100, steps // 4), curriculum=[Stage(100, 0)], progress=False,
+                            checkpoint_every=10**9)
+            summary = train(cfg, tmp / f"run{n}", instrument=instrument)
+            out[f"steps_per_s_{n}_env{'s' if n > 1 else ''}"] = round(summary["steps_per_s"], 1)
+            if n == 1:
+                t = summary["time_s"]
+                total = t["total"]
+                parts = {"sumo": timer.acc.get("sumo", 0.0), "raster": timer.acc.get("raster", 0.0), "encoder": t["encode"],
+                         "dqn_update": t["update"], "act": t["act"], "replay_store": t["store"]}
+                parts["env_other"] = t["env"] - parts["sumo"] - parts["raster"]
+                parts["loop_other"] = total - sum(parts.values())
+                out["share"] = {k: round(v / total, 3) for k, v in parts.items()}
+                out["overhead_share"] = round(1.0 - (parts["sumo"] + parts["raster"] + parts["encoder"]) / total, 3)
+            log(f"agent: {n} env(s): {summary['steps_per_s']:.1f} steps/s")
+        out["note"] = "untrained CPU-profile VAE (speed only), hazard on, train_every=4; shares from the 1-env run"
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 

@@ -243,9 +243,7 @@ def build_shard(cfg_dict: dict, index: int, out_dir: str) -> dict:
     scen = shard_scenario(cfg, index)
     runner = _RUNNERS.get(scen)
     if runner is None:
-        for other in list(_RUNNERS.values()):
-            other.close()
-        _RUNNERS.clear()
+        close_runners()
         runner = _RUNNERS[scen] = EpisodeRunner(scen, cfg)
     cols = {k: [] for k in ("bev", "rgb", "route", "plan", "pred", "episode", "step", "seed", "vehicles", "speed", "pose")}
     episodes = []
@@ -445,11 +443,21 @@ def _shard_fn():
     return fn
 
 
+def close_runners():
+    """Close the episode runners (and so the libsumo simulation) this process holds."""
+    for r in _RUNNERS.values():
+        r.close()
+    _RUNNERS.clear()
+
+
 def _run_local(cfg_dict, out, workers, todo, enough, on_done):
     build_shard = _shard_fn()
-    if workers == 1:
-        while not enough(0):
-            on_done(build_shard(cfg_dict, next(todo), str(out)))
+    if workers == 1:  # in this process: free libsumo afterwards for whoever runs next
+        try:
+            while not enough(0):
+                on_done(build_shard(cfg_dict, next(todo), str(out)))
+        finally:
+            close_runners()
         return
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait

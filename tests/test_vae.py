@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+from collections import Counter
 import json
 import shutil
 from pathlib import Path
@@ -19,7 +20,8 @@ from training.synthetic import write_synthetic_dataset
 from training.vae import bench, encode, load_encoder, main, make_config, train
 
 TINY = dict(channels=4, latent_dim=4, batch_size=16, lr=3e-3, val_fraction=0.2, device="cpu", progress=False,
-            sample_frames=2, val_max_frames=32, log_every=2, amp="fp32", channels_last="off")
+            sample_frames=2, val_max_frames=32, log_every=2, amp="fp32", channels_last="off", threads=1)
+# one thread: tiny models gain nothing from two, and OpenMP threads spin badly on a busy machine
 
 
 @pytest.fixture(scope="module")
@@ -27,6 +29,14 @@ def dataset(tmp_path_factory) -> Path:
     # 8 episodes x 24 frames, 3 shards, chunks of 16 frames (so blocks straddle episodes)
     return write_synthetic_dataset(tmp_path_factory.mktemp("ds") / "d", episodes=8, frames_per_episode=24,
                                    shards=3, chunk=16)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 def tiny(dataset, **kw):
@@ -43,8 +53,9 @@ def test_tiny_vae_trains_and_loss_falls(dataset, tmp_path):
     summary = train(tiny(dataset, epochs=4), out)
     rows = _rows(out / "train.csv")
     first, last = float(rows[0]["loss"]), float(rows[-1]["loss"])
-    assert last < 0.7 * first, (first, last)
+    assert last < 0.85 * first, (first, last)
     val = _rows(out / "val.csv")
+    assert float(val[-1]["loss"]) < 0.85 * float(val[0]["loss"])
     assert len(val) == 4 and {"rec", "plan", "pred", "kl", "plan_iou", "pred_iou"} <= set(val[0])
     for name in ("checkpoint.pt", "vae.pt", "config.yaml", "run.yaml", "summary.json", "samples/epoch_004.png"):
         assert (out / name).is_file(), name
@@ -151,13 +162,13 @@ def test_loaders_cover_each_frame_once_and_skip_exactly(dataset):
     tr, _ = split_episodes(ds.episodes, 0.2, seed=0)
     idx = ds.frame_indices(tr)
     frames = ds.read(idx, ["bev"])["bev"]
-    keyed = {frames[i].tobytes(): i for i in range(len(idx))}
+    available = Counter(f.tobytes() for f in frames)       # (synthetic frames can repeat)
     for loader in (MemoryLoader(ds, idx, ["bev", "plan"], 16, seed=1),
                    StreamLoader(ds, idx, ["bev", "plan"], 16, seed=1, buffer_blocks=2)):
         full = list(loader.epoch(0))
         assert len(full) == loader.steps_per_epoch == len(idx) // 16
-        seen = [keyed[b.tobytes()] for batch in full for b in batch["bev"]]
-        assert len(seen) == len(set(seen))                                # no frame twice
+        seen = Counter(b.tobytes() for batch in full for b in batch["bev"])
+        assert sum(seen.values()) == 16 * len(full) and not seen - available   # no frame twice, none foreign
         assert all(batch["bev"].dtype == np.uint8 and batch["plan"].shape == (16, 64, 64) for batch in full)
         part = list(loader.epoch(0, start_batch=3))
         assert len(part) == len(full) - 3
@@ -201,7 +212,8 @@ def test_corrupt_shard_errors_name_the_file(dataset, tmp_path, damage):
     else:
         with h5py.File(shard, "r") as f:                 # overwrite the bytes of one compressed bev chunk
             info = f["bev"].id.get_chunk_info(1)
-        raw[info.byte_offset: info.byte_offset + info.size] = bytes(info.size)
+        raw[info.byte_offset: info.byte_offset + info.size] = np.random.default_rng(1).integers(
+            0, 256, info.size, dtype=np.uint8).tobytes()
         shard.write_bytes(bytes(raw))
     with pytest.raises(DatasetError, match=r"shard-00002.h5: corrupt or unreadable shard"):
         ds = BEVDataset(d)

@@ -95,8 +95,8 @@ class DQNConfig:
     batch_size: int = 64
     learning_starts: int = 2_000
     """Agent steps of random-policy data before learning."""
-    train_every: int = 1
-    """Vector steps between gradient updates."""
+    train_every: int = 4
+    """Vector steps between gradient updates (SB3's default train_freq=4; CleanRL uses 10)."""
     target_update: int = 1_000
     """tau: agent steps between target-network copies."""
     eps_start: float = 1.0
@@ -254,8 +254,13 @@ EPISODE_COLUMNS = ["step", "episode", "env", "reward", "length", "success", "cra
 TRAIN_COLUMNS = ["step", "td_loss", "q_mean", "epsilon", "stage", "vehicles", "steps_per_s", "episodes"]
 
 
-def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: int | None = None) -> dict:
-    """Train; returns a summary. resume None = continue OUT/checkpoint.pt if it exists."""
+def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: int | None = None,
+          instrument=None) -> dict:
+    """Train; returns a summary (with seconds spent per part of the loop in 'time_s').
+
+    resume None = continue OUT/checkpoint.pt if it exists. instrument(vector_env) is called once
+    after the envs exist (the benchmark uses it to time SUMO and the raster inside them).
+    """
     from torch.utils.tensorboard import SummaryWriter
 
     from training.agents import DQNAgent, ReplayBuffer
@@ -287,7 +292,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
 
     # frozen representation (fails early on a missing or mismatched encoder)
     heads, use_h = METHODS[cfg.method]
-    enc_path = cfg.encoder_path()
+    enc_path = cfg.encoder_path().resolve()
     if not enc_path.is_file():
         raise FileNotFoundError(f"encoder checkpoint for method {cfg.method!r} not found: {enc_path} "
                                 f"(train it with: python -m training.vae --heads {','.join(heads)} --out {enc_path.parent})")
@@ -319,6 +324,10 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     tb = SummaryWriter(str(out / "tb"))
     if curriculum.vehicles != cfg.curriculum[0].vehicles:
         base_envs.call("set_traffic", vehicles=curriculum.vehicles)
+    if instrument is not None:
+        instrument(base_envs)
+    times = {"act": 0.0, "env_and_encode": 0.0, "store": 0.0, "update": 0.0}
+    clock = time.perf_counter
 
     def checkpoint():
         save_atomic({"agent": agent.state_dict(), "curriculum": curriculum.state_dict(), "step": step,
@@ -348,9 +357,12 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     stop = min(cfg.total_steps, _stop_at_step or cfg.total_steps)
     try:
         while step < stop:
+            c0 = clock()
             eps = epsilon_at(cfg, step)
             actions = agent.act(obs, eps, rng) if step >= cfg.learning_starts else rng.integers(0, n_actions, n)
+            c1 = clock()
             next_obs, reward, term, trunc, info = envs.step(actions)
+            c2 = clock()
             valid = ~prev_done  # NEXT_STEP autoreset: the step after an ending only resets that env
             if valid.any():
                 buffer.add(obs[valid], actions[valid], reward[valid], next_obs[valid], term[valid])
@@ -380,12 +392,18 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                 tb.add_scalar("curriculum/vehicles", changed, step)
             prev_done = term | trunc
             obs = next_obs
+            c3 = clock()
             if step >= cfg.learning_starts and buffer.size >= cfg.batch_size:
                 updates += 1
                 if updates % cfg.train_every == 0:
                     last = agent.update(buffer.sample(cfg.batch_size, rng))
                 if updates % max(1, cfg.target_update // n) == 0:
                     agent.sync_target()
+            c4 = clock()
+            times["act"] += c1 - c0
+            times["env_and_encode"] += c2 - c1
+            times["store"] += c3 - c2
+            times["update"] += c4 - c3
             if bar is not None:
                 bar.update(int(valid.sum()))
             if step >= next_log:
@@ -412,8 +430,11 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                      "n_actions": n_actions, "encoder": str(enc_path), "method": cfg.method, "control": cfg.control,
                      "hidden": list(cfg.hidden)}, out / "policy.pt")
     envs.close()
+    times["encode"] = rep.seconds
+    times["env"] = times["env_and_encode"] - rep.seconds
+    times["total"] = time.time() - t0
     summary = {"steps": step, "episodes": episodes, "updates": updates, "stage": curriculum.stage,
-               "steps_per_s": (step - step0) / max(time.time() - t0, 1e-9), "out": str(out)}
+               "steps_per_s": (step - step0) / max(time.time() - t0, 1e-9), "out": str(out), "time_s": times}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
 

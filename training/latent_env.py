@@ -14,6 +14,7 @@
 """
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -71,13 +72,22 @@ class FrozenRepresentation:
         self.heads = heads
         self.checkpoint = str(path)
         self.model = model
+        self.seconds = 0.0  # time spent encoding (for throughput accounting)
 
     @property
     def state_dim(self) -> int:
         return self.latent_dim + (1 if self.use_hazard else 0)
 
-    @torch.no_grad()
     def __call__(self, bev: np.ndarray) -> np.ndarray:
+        t0 = time.perf_counter()
+        try:
+            return self.encode(bev)
+        finally:
+            self.seconds += time.perf_counter() - t0
+
+    @torch.no_grad()
+    def encode(self, bev: np.ndarray) -> np.ndarray:
+        """States of a uint8 BEV batch (B, 11, H, W) or one BEV (11, H, W) -> (B, state_dim) float32."""
         x = torch.as_tensor(np.ascontiguousarray(bev))
         if x.dim() == 3:
             x = x.unsqueeze(0)

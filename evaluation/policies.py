@@ -1,0 +1,243 @@
+"""Greedy policies for evaluation: trained DQN policies and scripted baselines.
+
+Every policy maps a batch of uint8 BEV observations ``(B, 11, H, W)`` to integer actions
+``(B,)`` (:class:`Policy`). A trained policy is the frozen state pipeline of its method
+(:class:`training.latent_env.FrozenRepresentation` with the method's hazard flag, see
+:data:`training.dqn.METHODS`) followed by the Q-network, acting greedily (argmax Q).
+
+    from evaluation.policies import load_policy
+    pi = load_policy("runs/rl/intersection5/ours/seed0/policy.pt")      # trained (DQN)
+    pi = load_policy("always_brake", control="speed")                     # scripted
+    actions = pi.act(obs[None])
+
+``load_policy`` accepts a ``policy.pt`` (or a trainer ``checkpoint.pt``, whose online
+Q-network is used), or the name of a scripted policy (:data:`SCRIPTED`, optionally written
+``scripted:NAME``). Errors: FileNotFoundError for a missing policy or encoder checkpoint,
+ValueError for an unreadable file, an unknown method, an encoder whose channel spec,
+heads or state size do not fit, or a policy trained for another control mode.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from sumo_bev.config import EgoConfig
+from sumo_bev.ego import action_table
+
+SCRIPTED = ("always_brake", "always_accelerate", "always_coast", "random")
+"""Scripted policies: constant full brake / full throttle / coasting (no steering), or uniform random actions
+(seeded by the episode seed, so reproducible)."""
+
+
+class Policy(Protocol):
+    label: str
+    """Name in tables (the method of a trained policy, unless relabelled)."""
+    method: str
+    control: str
+    n_actions: int
+
+    def reset(self, seed: int) -> None:
+        """Called at the start of every episode with its seed."""
+
+    def act(self, bev: np.ndarray) -> np.ndarray:
+        """uint8 (B, 11, H, W) (or (11, H, W)) -> int64 actions (B,)."""
+
+    def explain(self, bev: np.ndarray) -> dict | None:
+        """What the policy 'sees' for one (11, H, W) frame (recording): VAE head outputs and hazard, or None."""
+
+    def describe(self) -> dict:
+        """JSON-able description for config files."""
+
+
+def _batch(bev) -> np.ndarray:
+    x = np.asarray(bev)
+    if x.ndim == 3:
+        x = x[None]
+    if x.ndim != 4:
+        raise ValueError(f"expected BEV observations (B, C, H, W) or (C, H, W), got shape {x.shape}")
+    return x
+
+
+class ScriptedPolicy:
+    """Constant or random actions, independent of the observation."""
+
+    def __init__(self, name: str, control: str = "speed", ego: EgoConfig | None = None, label: str | None = None):
+        if name not in SCRIPTED:
+            raise ValueError(f"unknown scripted policy {name!r}: choose one of {', '.join(SCRIPTED)}")
+        table = action_table(ego or EgoConfig(), control)
+        self.name, self.control, self.n_actions = name, control, len(table)
+        self.label = label or name
+        self.method = f"scripted:{name}"
+        accel = table[:, 0]
+        straight = np.ones(len(table), bool) if control == "speed" else np.isclose(table[:, 1], 0.0)
+        idx = np.nonzero(straight)[0]
+        if name == "always_brake":
+            self.action = int(idx[np.argmin(accel[idx])])
+        elif name == "always_accelerate":
+            self.action = int(idx[np.argmax(accel[idx])])
+        elif name == "always_coast":
+            self.action = int(idx[np.argmin(np.abs(accel[idx]))])
+        else:
+            self.action = None
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, seed: int) -> None:
+        self._rng = np.random.default_rng(int(seed))
+
+    def act(self, bev) -> np.ndarray:
+        n = len(_batch(bev))
+        if self.action is None:
+            return self._rng.integers(0, self.n_actions, n).astype(np.int64)
+        return np.full(n, self.action, np.int64)
+
+    def explain(self, bev) -> dict | None:
+        return None
+
+    def describe(self) -> dict:
+        return {"kind": "scripted", "name": self.name, "label": self.label, "method": self.method,
+                "control": self.control, "action": self.action}
+
+
+class LearnedPolicy:
+    """Frozen VAE state pipeline + Q-network of a trained DQN, greedy."""
+
+    def __init__(self, path, rep, q, meta: dict, label: str | None = None):
+        self.path = str(path)
+        self.rep = rep
+        self.q = q
+        self.meta = meta
+        self.method = meta["method"]
+        self.label = label or self.method
+        self.control = meta["control"]
+        self.n_actions = int(meta["n_actions"])
+        self.device = rep.device
+
+    def reset(self, seed: int) -> None:
+        pass
+
+    @torch.no_grad()
+    def act(self, bev) -> np.ndarray:
+        states = self.rep(_batch(bev))
+        q = self.q(torch.as_tensor(states, dtype=torch.float32, device=self.device))
+        return q.argmax(dim=1).cpu().numpy().astype(np.int64)
+
+    @torch.no_grad()
+    def explain(self, bev) -> dict:
+        """Decode mu with every head of the VAE: rec -> RGB (H, W, 3) uint8, plan/pred -> (H, W) float in [0, 1];
+        hazard: the state's h (computed for display also when the method does not feed it to the DQN)."""
+        from training.latent_env import ROUTE, hazard
+
+        x = torch.as_tensor(np.ascontiguousarray(_batch(bev)[:1])).to(self.device).float().mul_(1.0 / 255.0)
+        mu, _ = self.rep.encoder(x)
+        mu = mu.float()
+        out = {"hazard": None, "heads": {}}
+        for h, dec in self.rep.model.decoders.items():
+            p = torch.sigmoid(dec(mu).float())[0].cpu().numpy()
+            out["heads"][h] = (p.transpose(1, 2, 0) * 255 + 0.5).astype(np.uint8) if h == "rec" else p[0]
+        if "pred" in self.rep.model.decoders:
+            pred = torch.as_tensor(out["heads"]["pred"], device=self.device)[None]
+            out["hazard"] = float(hazard(x[:, ROUTE], pred, self.rep.hazard_scale)[0])
+        return out
+
+    def describe(self) -> dict:
+        return {"kind": "learned", "path": self.path, "label": self.label, "method": self.method,
+                "control": self.control, "encoder": self.rep.checkpoint, "heads": list(self.rep.heads),
+                "use_hazard": self.rep.use_hazard, "state_dim": self.rep.state_dim, "n_actions": self.n_actions,
+                "trained_on": (self.meta.get("config") or {}).get("scenario")}
+
+
+def is_scripted(spec: str) -> bool:
+    s = str(spec)
+    return s.startswith("scripted:") or (s in SCRIPTED and not Path(s).exists())
+
+
+def read_policy_file(path) -> dict:
+    """policy.pt / checkpoint.pt of training.dqn as a dict with keys q, method, control, n_actions, state_dim,
+    hidden, encoder, config. FileNotFoundError / ValueError with the file's name."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"policy checkpoint not found: {path} (train one with: python -m training.dqn "
+                                f"--out {path.parent} ...; it writes policy.pt when training finishes)")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - torch raises many types for bad files
+        raise ValueError(f"{path}: unreadable policy checkpoint: {e}") from None
+    if isinstance(ck, dict) and "q" not in ck and isinstance(ck.get("agent"), dict) and "q" in ck["agent"]:
+        ck = {**ck, "q": ck["agent"]["q"]}  # a trainer checkpoint.pt: its online network
+    need = ("q", "method", "state_dim", "n_actions", "encoder")
+    if not isinstance(ck, dict) or any(k not in ck for k in need):
+        missing = [k for k in need if not isinstance(ck, dict) or k not in ck]
+        raise ValueError(f"{path}: not a policy written by training.dqn (missing keys: {', '.join(missing)})")
+    cfg = ck.get("config") or {}
+    return {"q": ck["q"], "method": ck["method"], "control": ck.get("control", cfg.get("control", "full")),
+            "n_actions": int(ck["n_actions"]), "state_dim": int(ck["state_dim"]),
+            "hidden": list(ck.get("hidden", cfg.get("hidden", [128, 64]))), "encoder": str(ck["encoder"]), "config": cfg}
+
+
+def _find_encoder(enc: Path, policy: Path) -> Path:
+    """The stored encoder path; a relative one (relative to where training ran, e.g. runs/vae/X/vae.pt) is also
+    looked for above the policy file, so a copied or moved runs/ tree still works."""
+    if enc.is_file() or enc.is_absolute():
+        return enc
+    for parent in policy.resolve().parents:
+        if (parent / enc).is_file():
+            return parent / enc
+    return enc
+
+
+def load_learned(path, label: str | None = None, encoder=None, device: str = "cpu") -> LearnedPolicy:
+    from training.agents import QNetwork
+    from training.dqn import METHODS
+    from training.latent_env import FrozenRepresentation
+
+    path = Path(path)
+    meta = read_policy_file(path)
+    method = meta["method"]
+    if method not in METHODS:
+        raise ValueError(f"{path}: unknown method {method!r}: known methods are {', '.join(METHODS)}")
+    heads, use_h = METHODS[method]
+    enc = Path(encoder) if encoder else _find_encoder(Path(meta["encoder"]), path)
+    if not enc.is_file():
+        raise FileNotFoundError(f"{path}: encoder checkpoint of method {method!r} not found: {enc} "
+                                f"(pass its location with --encoder)")
+    try:
+        rep = FrozenRepresentation(enc, use_hazard=use_h, device=str(device), hazard_scale=meta["config"].get("hazard_scale"))
+    except ValueError as e:
+        raise ValueError(f"{path}: cannot use its encoder: {e}") from None
+    if set(rep.heads) != set(heads):
+        raise ValueError(f"{path}: method {method!r} needs a VAE with heads {list(heads)}, {enc} has {list(rep.heads)}")
+    if rep.state_dim != meta["state_dim"]:
+        raise ValueError(f"{path}: the Q-network takes states of size {meta['state_dim']}, but {enc} gives "
+                         f"{rep.state_dim}: is this the encoder the policy was trained with?")
+    q = QNetwork(meta["state_dim"], meta["n_actions"], meta["hidden"])
+    try:
+        q.load_state_dict(meta["q"])
+    except RuntimeError as e:
+        raise ValueError(f"{path}: Q-network weights do not fit: {e}") from None
+    q.to(rep.device).eval().requires_grad_(False)
+    return LearnedPolicy(path, rep, q, meta, label)
+
+
+def load_policy(spec, control: str | None = None, label: str | None = None, encoder=None, device: str = "cpu",
+                ego: EgoConfig | None = None):
+    """A policy from a checkpoint path or a scripted name (see module docstring).
+
+    control: the evaluation's control mode; a trained policy must match it (its action count
+    decides), a scripted one is built for it (default 'speed').
+    """
+    s = str(spec)
+    if is_scripted(s):
+        name = s.split(":", 1)[1] if s.startswith("scripted:") else s
+        return ScriptedPolicy(name, control or "speed", ego, label)
+    pol = load_learned(s, label, encoder, device)
+    if control is not None and control != pol.control:
+        raise ValueError(f"{s}: the policy was trained with control {pol.control!r} ({pol.n_actions} actions), "
+                         f"not {control!r}: evaluate it with --control {pol.control}")
+    n = len(action_table(ego or EgoConfig(), pol.control))
+    if n != pol.n_actions:
+        raise ValueError(f"{s}: the policy has {pol.n_actions} actions but the environment's control "
+                         f"{pol.control!r} has {n} (different ego.accel_levels/steer_levels?)")
+    return pol

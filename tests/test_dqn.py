@@ -1,0 +1,210 @@
+"""Closed-loop DQN: learning on a trivial setting, curriculum, resume after kill, bad input (real SUMO + torch)."""
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from sumo_bev.config import ConfigError, write_yaml
+from training.agents import DQNAgent, ReplayBuffer
+from training.dqn import DQNConfig, Stage, train
+from training.latent_env import FrozenRepresentation, hazard
+from training.vae import write_untrained_checkpoint
+
+ENV = {"sim": {"warmup_s": 2.0, "lateral_resolution": 0.0}}
+
+
+@pytest.fixture(scope="module")
+def encoders(tmp_path_factory):
+    d = tmp_path_factory.mktemp("vae")
+    for heads in (("rec", "plan", "pred"), ("rec",)):
+        write_untrained_checkpoint(d / "_".join(heads) / "vae.pt", heads=heads, profile="cpu", channels=8, seed=0)
+    return d
+
+
+def _episodes(path: Path) -> list[dict]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def _tiny(encoders, **kw) -> DQNConfig:
+    base = dict(scenario="intersection5", method="ours", vae_dir=str(encoders), control="speed", total_steps=1500,
+                num_envs=1, learning_starts=200, buffer_size=5000, batch_size=32, lr=1e-3, train_every=1,
+                target_update=200, eps_fraction=0.4, curriculum=[Stage(0, 0)], episode_length_s=15.0, env=ENV,
+                progress=False, log_every=100, checkpoint_every=500, seed=0)
+    base.update(kw)
+    return DQNConfig(**base)
+
+
+def _greedy_return(policy_q: DQNAgent, rep: FrozenRepresentation, episodes: int, random_policy: bool) -> tuple[float, float]:
+    import sumo_bev
+
+    env = sumo_bev.make("intersection5", vehicles=0, control="speed", seed=123, sim={**ENV["sim"], "episode_length_s": 15.0})
+    rng = np.random.default_rng(0)
+    rets, progress = [], []
+    try:
+        for ep in range(episodes):
+            obs, info = env.reset(seed=2**30 + ep)
+            done, ret = False, 0.0
+            while not done:
+                a = int(rng.integers(3)) if random_policy else int(policy_q.greedy(rep(obs))[0])
+                obs, r, term, trunc, info = env.step(a)
+                ret += r
+                done = term or trunc
+            rets.append(ret)
+            progress.append(info["events"]["progress"])
+    finally:
+        env.close()
+    return float(np.mean(rets)), float(np.mean(progress))
+
+
+@pytest.mark.timeout(300)
+def test_short_training_beats_random_on_an_empty_road(encoders, tmp_path):
+    cfg = _tiny(encoders)
+    summary = train(cfg, tmp_path / "run")
+    assert summary["steps"] >= cfg.total_steps
+    for f in ("policy.pt", "checkpoint.pt", "episodes.csv", "train.csv", "config.yaml", "summary.json"):
+        assert (tmp_path / "run" / f).is_file(), f
+    assert any((tmp_path / "run" / "tb").iterdir())
+    pol = torch.load(tmp_path / "run" / "policy.pt", weights_only=True)
+    agent = DQNAgent(pol["state_dim"], pol["n_actions"], pol["hidden"])
+    agent.q.load_state_dict(pol["q"])
+    rep = FrozenRepresentation(pol["encoder"], use_hazard=True)
+    trained, trained_prog = _greedy_return(agent, rep, 2, random_policy=False)
+    rand, rand_prog = _greedy_return(agent, rep, 2, random_policy=True)
+    assert trained > rand + 50.0, (trained, rand)
+    assert trained_prog > rand_prog + 20.0, (trained_prog, rand_prog)
+    rows = _episodes(tmp_path / "run" / "episodes.csv")
+    assert rows and {"reward", "success", "crash", "red_lights", "stage", "epsilon"} <= set(rows[0])
+
+
+@pytest.mark.timeout(300)
+def test_curriculum_by_steps_raises_the_traffic(encoders, tmp_path):
+    cfg = _tiny(encoders, total_steps=500, curriculum=[Stage(0, 200), Stage(10, 0)], episode_length_s=6.0,
+                learning_starts=100)
+    summary = train(cfg, tmp_path / "run")
+    assert summary["stage"] == 1
+    rows = _episodes(tmp_path / "run" / "episodes.csv")
+    stages = [int(r["stage"]) for r in rows]
+    assert stages == sorted(stages) and stages[-1] == 1 and stages[0] == 0
+    assert {int(r["vehicles"]) for r in rows if int(r["stage"]) == 1} == {10}
+
+
+@pytest.mark.timeout(300)
+def test_killed_run_resumes_from_its_checkpoint(encoders, tmp_path):
+    out = tmp_path / "run"
+    cfg = _tiny(encoders, total_steps=900, checkpoint_every=300, episode_length_s=6.0, learning_starts=100)
+    cfg_file = tmp_path / "dqn.yaml"
+    write_yaml(cfg, cfg_file)
+    p = subprocess.Popen([sys.executable, "-m", "training.dqn", "--config", str(cfg_file), "--out", str(out)],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 200
+        while time.time() < deadline and not (out / "checkpoint.pt").is_file():
+            time.sleep(0.05)
+        assert (out / "checkpoint.pt").is_file(), "no checkpoint written"
+        os.kill(p.pid, signal.SIGKILL)
+    finally:
+        p.wait()
+    ck = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert 300 <= ck["step"] < 900
+    summary = train(cfg, out)
+    assert summary["steps"] >= 900 and (out / "policy.pt").is_file()
+    steps = [int(r["step"]) for r in _episodes(out / "train.csv")]
+    assert steps == sorted(steps) and len(steps) == len(set(steps)), "train.csv has repeated rows after resume"
+    # a different setting on the same run directory is refused
+    with pytest.raises(ConfigError, match="lr"):
+        train(_tiny(encoders, total_steps=900, checkpoint_every=300, episode_length_s=6.0, learning_starts=100, lr=0.5), out)
+
+
+def test_bad_input(encoders, tmp_path):
+    with pytest.raises(FileNotFoundError, match="vae.pt"):
+        train(_tiny(encoders, vae_dir=str(tmp_path / "nowhere")), tmp_path / "a")
+    with pytest.raises(ConfigError, match="method"):
+        _tiny(encoders, method="sac_magic").validate()
+    from sumo_bev.config import from_dict
+
+    with pytest.raises(ConfigError, match="unknown method"):
+        from_dict(DQNConfig, {"method": "nope"})
+    # an encoder trained with another channel spec
+    ck = torch.load(encoders / "rec_plan_pred" / "vae.pt", weights_only=True)
+    ck["channel_spec"] = {"channels": ["road", "route"]}
+    bad = tmp_path / "bad" / "vae.pt"
+    bad.parent.mkdir()
+    torch.save(ck, bad)
+    with pytest.raises(ValueError, match="channel spec"):
+        train(_tiny(encoders, encoder=str(bad)), tmp_path / "b")
+    # the hazard needs a prediction head
+    with pytest.raises(ValueError, match="prediction head"):
+        FrozenRepresentation(encoders / "rec" / "vae.pt", use_hazard=True)
+    # a method whose VAE heads do not match the checkpoint
+    with pytest.raises(ValueError, match="heads"):
+        train(_tiny(encoders, method="dqn_rec", encoder=str(encoders / "rec_plan_pred" / "vae.pt")), tmp_path / "c")
+
+
+def test_hazard_formula_on_hand_made_masks():
+    route = np.zeros((4, 4), np.float32)
+    route[1:3, 1:3] = 1.0
+    pred = np.zeros((4, 4), np.float32)
+    assert hazard(route, pred, 1.0) == pytest.approx(-4 * 0.5)       # 4 route pixels, nothing predicted
+    pred[1, 1] = 1.0
+    assert hazard(route, pred, 1.0) == pytest.approx(-3 * 0.5)       # one route pixel covered by a prediction
+    pred[0, 0] = 0.5
+    assert hazard(route, pred, 1.0) == pytest.approx(-3 * 0.5 - 0.125)
+    assert hazard(route, pred) == pytest.approx((-1.5 - 0.125) / 16)  # default scale: per-pixel mean
+    t = hazard(torch.tensor(route)[None], torch.tensor(pred)[None], 1.0)
+    assert t.shape == (1,) and float(t[0]) == pytest.approx(-1.625)
+
+
+def test_wrapper_yields_21d_states_and_batches_vector_envs(encoders):
+    import gymnasium as gym
+
+    import sumo_bev
+    from training.latent_env import LatentObservation, LatentVectorObservation
+
+    rep = FrozenRepresentation(encoders / "rec_plan_pred" / "vae.pt", use_hazard=True)
+    env = LatentObservation(sumo_bev.make("intersection5", vehicles=5, seed=0, sim=ENV["sim"]), rep)
+    try:
+        s, _ = env.reset()
+        assert s.shape == (21,) and s.dtype == np.float32 and env.observation_space.shape == (21,)
+        s2, *_ = env.step(4)
+        assert s2.shape == (21,) and -0.5 <= s2[-1] <= 0.0
+        # the state is the encoder's mu and the hazard of its prediction head, computed by hand
+        x = torch.as_tensor(env.last_bev[None]).float() / 255
+        mu = rep.encoder(x)[0]
+        h = hazard(x[:, 3], torch.sigmoid(rep.pred_head(mu))[:, 0])
+        np.testing.assert_allclose(s2, torch.cat([mu, h[:, None]], 1)[0].detach().numpy(), rtol=1e-4, atol=1e-5)
+    finally:
+        env.close()
+    rep_noh = FrozenRepresentation(encoders / "rec_plan_pred" / "vae.pt", use_hazard=False)
+    fns = [lambda: sumo_bev.make("intersection5", vehicles=5, sim=ENV["sim"]) for _ in range(2)]
+    venv = LatentVectorObservation(gym.vector.AsyncVectorEnv(fns, context="spawn"), rep_noh)
+    try:
+        calls = rep_noh.seconds
+        s, _ = venv.reset(seed=0)
+        assert s.shape == (2, 20)
+        s, *_ = venv.step(np.array([4, 4]))
+        assert s.shape == (2, 20) and rep_noh.seconds > calls
+    finally:
+        venv.close()
+
+
+def test_replay_buffer_wraps_and_samples():
+    buf = ReplayBuffer(5, 3)
+    for k in range(3):
+        buf.add(np.full((2, 3), k, np.float32), np.array([k, k]), np.array([1.0, 1.0]), np.zeros((2, 3)), np.array([False, True]))
+    assert buf.size == 5 and buf.pos == 1
+    b = buf.sample(16, np.random.default_rng(0))
+    assert b["state"].shape == (16, 3) and set(np.unique(b["action"])) <= {0, 1, 2}
+    st = buf.state_dict()
+    buf2 = ReplayBuffer(5, 3)
+    buf2.load_state_dict(st)
+    np.testing.assert_array_equal(buf2.data["state"], buf.data["state"])

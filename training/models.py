@@ -1,0 +1,254 @@
+"""Multi-head VAE of the paper (Kargar & Kyrki, §IV-B, §V-B): ResNet-18 encoder, mirrored decoders.
+
+Architecture
+------------
+* **Encoder** ``q(z|x)``: ResNet-18 (BasicBlock, layers [2, 2, 2, 2]) whose first convolution
+  takes the 11-channel BEV (7x7 stride 2, then 3x3 max-pool stride 2, as in ResNet-18).
+  Stage widths are ``c, 2c, 4c, 8c`` with ``c = channels`` (64 = the paper's ResNet-18, whose
+  pooled feature is 512-d). Global average pooling gives the ``8c`` feature; two fully
+  connected layers map it to ``mu`` and ``log sigma^2`` of a ``latent_dim``-d Gaussian
+  (20 in the paper). ``z = mu + sigma * eps`` (reparameterisation).
+* **Decoder heads** ``p(.|z)``, one per configured head, same structure, separate weights:
+  a fully connected layer maps ``z`` to an ``8c x H/32 x W/32`` map (2x2 at 64 px), then
+  ResNet-18 "in inverse order": four stages of two residual blocks each (``8c -> 4c -> 2c ->
+  c``), the second block of the first three stages up-sampling x2 (nearest neighbour + 3x3
+  convolution, 1x1 convolution on the up-sampled shortcut), then two x2 up-sampling
+  convolutions that mirror the stem (max-pool and strided 7x7 conv) back to ``H x W``.
+  Outputs are **logits**: ``rec`` 3 channels (RGB), ``plan`` 1, ``pred`` 1.
+* Input height and width must be multiples of 32 (64 by default; 128 and 256 work).
+
+Loss (paper eq. 7)
+------------------
+``L = w_rec * NLL(rgb) + w_plan * NLL(plan) + w_pred * NLL(pred) + w_kl * KL(q(z|x) || N(0, I))``
+with the paper's weights 1, 1, 50, 50 by default. Only configured heads contribute.
+
+* plan and pred masks (stored 0/255) are targets in {0, 1} under a per-pixel **Bernoulli**
+  likelihood: ``NLL = binary_cross_entropy_with_logits``.
+* RGB (stored 0..255) is scaled to [0, 1]. ``rec_likelihood='bce'`` (default) uses the same
+  per-pixel Bernoulli cross-entropy on the soft targets (its minimum is the targets' entropy,
+  not 0: grey road pixels cost ~0.58 nats even when reconstructed exactly);
+  ``rec_likelihood='mse'`` is a Gaussian with fixed variance 1/2 on ``sigmoid(logits)``,
+  i.e. squared error.
+* Normalisation (``reduction``): ``'sum'`` (default) sums each term over the pixels (and
+  channels) of an image, which is the image's negative log-likelihood as in the ELBO, and
+  averages over the batch; ``'mean'`` averages over pixels as well (then the KL weight must be
+  much smaller: 50 would collapse the posterior). The KL term is always
+  ``0.5 * sum_j (mu_j^2 + sigma_j^2 - log sigma_j^2 - 1)`` summed over the latent dimensions
+  and averaged over the batch, so ``w_kl`` is the beta of a beta-VAE when ``reduction='sum'``.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+HEADS = ("rec", "plan", "pred")
+HEAD_CHANNELS = {"rec": 3, "plan": 1, "pred": 1}
+# Initial output bias (logit of a typical pixel mean: dark RGB, sparse masks) so training
+# does not start with large cross-entropies on the mostly empty targets.
+HEAD_BIAS = {"rec": -1.5, "plan": -4.0, "pred": -3.0}
+ALLOWED_HEADS = ({"rec"}, {"rec", "plan"}, {"rec", "pred"}, {"rec", "plan", "pred"})
+
+
+def check_heads(heads) -> tuple[str, ...]:
+    """Canonical tuple (in HEADS order) of a head set; ValueError unless it is one of the paper's."""
+    hs = set(heads)
+    if hs not in ALLOWED_HEADS:
+        raise ValueError(f"heads {sorted(hs)} not supported: choose one of "
+                         f"{[','.join(h for h in HEADS if h in a) for a in ALLOWED_HEADS]}")
+    return tuple(h for h in HEADS if h in hs)
+
+
+class BasicBlock(nn.Module):
+    """ResNet BasicBlock: two 3x3 convs, identity or 1x1-conv shortcut."""
+
+    def __init__(self, cin: int, cout: int, stride: int = 1):
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.shortcut = None
+        if stride != 1 or cin != cout:
+            self.shortcut = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x):
+        out = F.relu(self.bn1(self.conv1(x)), inplace=True)
+        out = self.bn2(self.conv2(out))
+        idn = x if self.shortcut is None else self.shortcut(x)
+        return F.relu(out + idn, inplace=True)
+
+
+class UpBlock(nn.Module):
+    """Mirror of BasicBlock: optional x2 nearest up-sampling, two 3x3 convs, shortcut."""
+
+    def __init__(self, cin: int, cout: int, up: bool = False):
+        super().__init__()
+        self.up = up
+        self.conv1 = nn.Conv2d(cin, cout, 3, 1, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.shortcut = None
+        if up or cin != cout:
+            self.shortcut = nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x):
+        if self.up:
+            x = F.interpolate(x, scale_factor=2.0, mode="nearest")
+        out = F.relu(self.bn1(self.conv1(x)), inplace=True)
+        out = self.bn2(self.conv2(out))
+        idn = x if self.shortcut is None else self.shortcut(x)
+        return F.relu(out + idn, inplace=True)
+
+
+def _check_hw(height: int, width: int):
+    if height % 32 or width % 32 or height <= 0 or width <= 0:
+        raise ValueError(f"input size {height}x{width}: height and width must be positive multiples of 32")
+
+
+class Encoder(nn.Module):
+    """ResNet-18 encoder: (N, in_channels, H, W) float in [0, 1] -> (mu, logvar), each (N, latent_dim)."""
+
+    def __init__(self, in_channels: int = 11, latent_dim: int = 20, channels: int = 64,
+                 height: int = 64, width: int = 64, blocks=(2, 2, 2, 2)):
+        super().__init__()
+        _check_hw(height, width)
+        self.in_channels, self.latent_dim, self.height, self.width = in_channels, latent_dim, height, width
+        c = channels
+        self.stem = nn.Sequential(nn.Conv2d(in_channels, c, 7, 2, 3, bias=False), nn.BatchNorm2d(c),
+                                  nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1))
+        widths = [c, 2 * c, 4 * c, 8 * c]
+        layers, cin = [], c
+        for i, (w, n) in enumerate(zip(widths, blocks)):
+            stride = 1 if i == 0 else 2
+            layers.append(nn.Sequential(*[BasicBlock(cin if k == 0 else w, w, stride if k == 0 else 1) for k in range(n)]))
+            cin = w
+        self.layers = nn.Sequential(*layers)
+        self.feature_dim = widths[-1]
+        self.fc_mu = nn.Linear(self.feature_dim, latent_dim)
+        self.fc_logvar = nn.Linear(self.feature_dim, latent_dim)
+        _init(self)
+
+    def features(self, x):
+        return torch.flatten(F.adaptive_avg_pool2d(self.layers(self.stem(x)), 1), 1)
+
+    def forward(self, x):
+        if x.dim() != 4 or x.shape[1] != self.in_channels:
+            raise ValueError(f"encoder expects (N, {self.in_channels}, H, W) input, got {tuple(x.shape)}")
+        h = self.features(x).float()
+        with torch.autocast(device_type=h.device.type, enabled=False):   # the latent heads stay fp32
+            return self.fc_mu(h), self.fc_logvar(h)
+
+
+class Decoder(nn.Module):
+    """Mirrored ResNet-18 decoder: (N, latent_dim) -> (N, out_channels, H, W) logits."""
+
+    def __init__(self, out_channels: int, latent_dim: int = 20, channels: int = 64,
+                 height: int = 64, width: int = 64, blocks=(2, 2, 2, 2)):
+        super().__init__()
+        _check_hw(height, width)
+        c = channels
+        self.c0, self.h0, self.w0 = 8 * c, height // 32, width // 32
+        self.fc = nn.Linear(latent_dim, self.c0 * self.h0 * self.w0)
+        self.bn0 = nn.BatchNorm2d(self.c0)
+        widths = [8 * c, 4 * c, 2 * c, c]        # stage i ends at widths[i+1] (last stays c)
+        layers = []
+        for i, n in enumerate(reversed(blocks)):
+            w = widths[i]
+            w_out = widths[i + 1] if i + 1 < len(widths) else c
+            up = i + 1 < len(widths)               # H/32 -> H/16 -> H/8 -> H/4, last stage keeps H/4
+            stage = [UpBlock(w, w) for _ in range(n - 1)] + [UpBlock(w, w_out, up=up)]
+            layers.append(nn.Sequential(*stage))
+        self.layers = nn.Sequential(*layers)
+        # mirror of the stem: max-pool (H/4 -> H/2) and strided conv (H/2 -> H)
+        self.up1 = nn.Sequential(nn.Upsample(scale_factor=2.0, mode="nearest"), nn.Conv2d(c, c, 3, 1, 1, bias=False),
+                                 nn.BatchNorm2d(c), nn.ReLU(inplace=True))
+        self.up2 = nn.Sequential(nn.Upsample(scale_factor=2.0, mode="nearest"), nn.Conv2d(c, out_channels, 3, 1, 1))
+        _init(self)
+
+    def forward(self, z):
+        h = self.fc(z).view(z.shape[0], self.c0, self.h0, self.w0)
+        h = F.relu(self.bn0(h), inplace=True)
+        return self.up2(self.up1(self.layers(h)))
+
+
+def _init(module: nn.Module):
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d):
+            nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+        elif isinstance(m, nn.BatchNorm2d):
+            nn.init.ones_(m.weight)
+            nn.init.zeros_(m.bias)
+    # zero-init the last BN of each residual branch (start as identity; standard ResNet trick)
+    for m in module.modules():
+        if isinstance(m, (BasicBlock, UpBlock)):
+            nn.init.zeros_(m.bn2.weight)
+
+
+class MultiHeadVAE(nn.Module):
+    """Encoder + one decoder per head in ``heads`` (a paper ablation: rec / rec+plan / rec+pred / all)."""
+
+    def __init__(self, heads=HEADS, in_channels: int = 11, latent_dim: int = 20, channels: int = 64,
+                 height: int = 64, width: int = 64):
+        super().__init__()
+        self.heads = check_heads(heads)
+        self.encoder = Encoder(in_channels, latent_dim, channels, height, width)
+        self.decoders = nn.ModuleDict({h: Decoder(HEAD_CHANNELS[h], latent_dim, channels, height, width)
+                                       for h in self.heads})
+        for h, dec in self.decoders.items():
+            last = dec.up2[-1]
+            nn.init.normal_(last.weight, std=1e-3)
+            nn.init.constant_(last.bias, HEAD_BIAS[h])
+
+    def forward(self, x, sample: bool = True, generator: torch.Generator | None = None) -> dict:
+        """x: float (N, C, H, W) in [0, 1]. Returns mu, logvar, z and one logits tensor per head."""
+        mu, logvar = self.encoder(x)
+        if sample:
+            eps = torch.randn(mu.shape, dtype=mu.dtype, device=mu.device, generator=generator)
+            z = mu + torch.exp(0.5 * logvar) * eps
+        else:
+            z = mu
+        out = {"mu": mu, "logvar": logvar, "z": z}
+        for h, dec in self.decoders.items():
+            out[h] = dec(z)
+        return out
+
+
+def kl_per_dim(mu, logvar):
+    """KL(N(mu, sigma^2) || N(0, 1)) per latent dimension, averaged over the batch: (latent_dim,)."""
+    mu, logvar = mu.float(), logvar.float()
+    return (0.5 * (mu.pow(2) + logvar.exp() - logvar - 1.0)).mean(0)
+
+
+def vae_loss(out: dict, targets: dict, weights: dict, rec_likelihood: str = "bce",
+             reduction: str = "sum", kl_weight_scale: float = 1.0):
+    """Paper eq. 7. ``targets``: float tensors in [0, 1] ('rec' (N,3,H,W), 'plan'/'pred' (N,1,H,W)).
+
+    ``weights`` maps 'rec', 'plan', 'pred', 'kl' to w1..w4. Returns ``(total, terms)``; ``terms``
+    holds the unweighted value of each configured head and 'kl' (detached floats are the
+    caller's business). ``kl_weight_scale`` multiplies w4 (KL warm-up).
+    """
+    if reduction not in ("sum", "mean"):
+        raise ValueError(f"reduction must be 'sum' or 'mean', got {reduction!r}")
+    terms = {}
+    for h in HEADS:
+        if h not in out:
+            continue
+        logits = out[h].float()
+        y = targets[h]
+        if h == "rec" and rec_likelihood == "mse":
+            per = (torch.sigmoid(logits) - y).pow(2)
+        elif h == "rec" and rec_likelihood != "bce":
+            raise ValueError(f"rec_likelihood must be 'bce' or 'mse', got {rec_likelihood!r}")
+        else:
+            per = F.binary_cross_entropy_with_logits(logits, y, reduction="none")
+        per_img = per.flatten(1).sum(1) if reduction == "sum" else per.flatten(1).mean(1)
+        terms[h] = per_img.mean()
+    terms["kl"] = kl_per_dim(out["mu"], out["logvar"]).sum()
+    total = sum(weights[k] * v for k, v in terms.items() if k != "kl") + weights["kl"] * kl_weight_scale * terms["kl"]
+    return total, terms
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
