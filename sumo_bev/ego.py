@@ -56,11 +56,14 @@ def longitudinal_accel(cfg: EgoConfig, command: float, speed: float) -> float:
     return -cfg.coast_decel if speed > 0 else 0.0
 
 
-def pure_pursuit(cfg: EgoConfig, state: EgoState, path: Polyline, s_hint: float | None = None) -> float:
-    """Steering command (fraction of max wheel angle, clipped to [-1, 1]) to follow `path`."""
+def pure_pursuit(cfg: EgoConfig, state: EgoState, path: Polyline, seg_hint: int | None = None) -> float:
+    """Steering command (fraction of max wheel angle, clipped to [-1, 1]) to follow `path`.
+
+    seg_hint: a route segment index near the ego (speeds up the projection).
+    """
     lookahead = max(cfg.tracker_lookahead_min_m, state.speed * cfg.tracker_lookahead_s)
     rear = np.array([state.x - math.cos(state.yaw) * cfg.wheelbase_m / 2, state.y - math.sin(state.yaw) * cfg.wheelbase_m / 2])
-    _, s, _ = path.project(rear) if s_hint is None else (None, s_hint, None)
+    _, s, _ = path.project(rear, seg_hint)
     target, _ = path.point_at(s + lookahead + cfg.wheelbase_m / 2)
     dx, dy = target[0] - rear[0], target[1] - rear[1]
     alpha = math.atan2(dy, dx) - state.yaw

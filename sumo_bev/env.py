@@ -163,7 +163,7 @@ class SumoBEVEnv(gym.Env):
         accel_cmd, steer_cmd = self.actions[a]
         e = self.cfg.ego
         if self.cfg.control == "speed":
-            steer_cmd = pure_pursuit(e, self.ego, self.route)
+            steer_cmd = pure_pursuit(e, self.ego, self.route, self.events._seg)
         before = self.ego
         after = step_bicycle(e, before, float(accel_cmd), float(steer_cmd), self.dt)
         self.ego = after

@@ -64,10 +64,14 @@ def red_crossings(nm: NetMap, front_before, front_after, tls_states: dict[str, s
     move = p1 - p0
     if not np.any(move):
         return []
-    hit = segments_intersect(p0, p1, nm.stop_a, nm.stop_b)
-    hit &= (nm.stop_dir @ move) > 0  # moving into the junction, not out of it
+    reach = float(np.hypot(*move)) + 8.0  # only stop lines near the movement can be crossed
+    cand = np.nonzero((np.abs(nm.stop_a[:, 0] - p1[0]) < reach) & (np.abs(nm.stop_a[:, 1] - p1[1]) < reach))[0]
+    if len(cand) == 0:
+        return []
+    hit = segments_intersect(p0, p1, nm.stop_a[cand], nm.stop_b[cand])
+    hit &= (nm.stop_dir[cand] @ move) > 0  # moving into the junction, not out of it
     out = []
-    for i in np.nonzero(hit)[0]:
+    for i in cand[hit]:
         links = nm.links_toward(int(i), next_edge_of(nm.stop_edge[i]))
         states = [tls_states.get(ln.tls, "") for ln in links]
         chars = [s[ln.index] for s, ln in zip(states, links) if ln.index < len(s)]
@@ -89,6 +93,7 @@ class EventDetector:
         self.goal_s = goal_s
         self.goal_tol = goal_tolerance_m
         self.off_route_distance = off_route_distance
+        self._seg: int | None = None  # route segment of the last projection (search hint)
 
     def next_edge(self, edge: str):
         return self._next.get(edge)
@@ -100,7 +105,7 @@ class EventDetector:
         ev.collision = bool(ev.collided_with)
         ev.red_light_tls = red_crossings(self.nm, front_before, front_after, tls_states_before, self.next_edge)
         ev.red_light = bool(ev.red_light_tls)
-        d, s, _ = self.route.project(ego_pose[:2])
+        d, s, self._seg = self.route.project(ego_pose[:2], self._seg)
         ev.route_distance, ev.progress = d, s
         ev.off_route = d > self.off_route_distance
         ev.goal_reached = s >= self.goal_s and d <= self.goal_tol

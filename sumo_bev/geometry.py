@@ -145,15 +145,29 @@ class Polyline:
         self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
         self.length = float(self.cum[-1])
 
-    def project(self, xy):
-        """(distance to the path, arc length of the closest point, segment index) of a point."""
-        p = np.asarray(xy, dtype=np.float64)
-        t = np.einsum("ij,ij->i", p - self.seg_start, self.seg_vec) / (self.seg_len ** 2)
-        t = np.clip(t, 0.0, 1.0)
-        closest = self.seg_start + t[:, None] * self.seg_vec
-        d2 = np.sum((closest - p) ** 2, axis=1)
+    def project(self, xy, hint: int | None = None, window: int = 12):
+        """(distance to the path, arc length of the closest point, segment index) of a point.
+
+        With `hint` (a segment index from a previous call) only segments hint-window ..
+        hint+window are searched, unless the point is farther than 5 m from all of them.
+        """
+        p = np.asarray(xy, dtype=np.float64).reshape(2)
+        if hint is not None and len(self.seg_len) > 2 * window:
+            a = max(0, hint - window)
+            d, s, i = self._project(p, a, min(len(self.seg_len), hint + window + 1))
+            if d <= 5.0:
+                return d, s, i
+        return self._project(p, 0, len(self.seg_len))
+
+    def _project(self, p, a: int, b: int):
+        st, vec, ln = self.seg_start[a:b], self.seg_vec[a:b], self.seg_len[a:b]
+        rel = p - st
+        t = np.clip((rel[:, 0] * vec[:, 0] + rel[:, 1] * vec[:, 1]) / (ln * ln), 0.0, 1.0)
+        dx = st[:, 0] + t * vec[:, 0] - p[0]
+        dy = st[:, 1] + t * vec[:, 1] - p[1]
+        d2 = dx * dx + dy * dy
         i = int(np.argmin(d2))
-        return math.sqrt(d2[i]), float(self.cum[i] + t[i] * self.seg_len[i]), i
+        return math.sqrt(d2[i]), float(self.cum[a + i] + t[i] * ln[i]), a + i
 
     def point_at(self, s):
         """World point and heading (yaw) at arc length s (clamped to the path)."""

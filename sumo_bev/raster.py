@@ -134,7 +134,7 @@ class BEVRenderer:
                 slices.append(slice(n, n + len(part)))
                 n += len(part)
         self._tl_pts = np.concatenate(pieces) if pieces else np.zeros((0, 2))
-        self._tl_start = np.array([link.path[0] for link in nm.tls_links]).reshape(-1, 2)
+        self._tl_cache: dict = {}
         self._tl_index = {tls: [] for tls in nm.tls_ids}
         for k, link in enumerate(nm.tls_links):
             self._tl_index[link.tls].append((k, link.index))
@@ -252,27 +252,38 @@ class BEVRenderer:
             self._boxes(img, self.world_to_pixel((0.0, 0.0, 0.0)), Boxes(np.zeros((1, 3)), np.array([L]), np.array([Wd])), 255)
             self._ego_cache[key] = img
         out[INDEX["ego"]] = self._ego_cache[key]
-        # signals: every controlled link near the ego, in its state's channel
+        # signals: every controlled link, in its state's channel (cv2 clips what is off-window)
         if len(self._tl_pts) and tls_states:
-            near = np.sum((self._tl_start - xy) ** 2, axis=1) < self.cull_radius ** 2
-            buckets = {"tl_green": [], "tl_yellow": [], "tl_red": []}
-            for tls, links in self._tl_index.items():
-                state = tls_states.get(tls)
-                if state is None:
-                    continue
-                for k, idx in links:
-                    if near[k] and idx < len(state):
-                        ch = TL_CHANNEL.get(state[idx])
-                        if ch is not None:
-                            buckets[ch].append(k)
-            if any(buckets.values()):
+            lists = self._tl_lists(tls_states)
+            if lists:
                 pts = self._draw_pts(A, self._tl_pts)
-                for ch, ks in buckets.items():
-                    if ks:
-                        img = out[INDEX[ch]]
-                        cv2.polylines(img, [pts[self._tl_path_sl[k]] for k in ks], False, 255, self.tl_thickness, cv2.LINE_8, SHIFT)
-                        cv2.polylines(img, [pts[self._tl_stop_sl[k]] for k in ks], False, 255, self.tl_thickness + 1, cv2.LINE_8, SHIFT)
+                for ch, (paths, stops) in lists.items():
+                    img = out[INDEX[ch]]
+                    cv2.polylines(img, [pts[sl] for sl in paths], False, 255, self.tl_thickness, cv2.LINE_8, SHIFT)
+                    cv2.polylines(img, [pts[sl] for sl in stops], False, 255, self.tl_thickness + 1, cv2.LINE_8, SHIFT)
         return out
+
+    def _tl_lists(self, tls_states: dict[str, str]) -> dict:
+        """Channel -> (path slices, stop-line slices) of the links in that colour; cached per signal state."""
+        key = tuple(tls_states.get(t) for t in self._tl_index)
+        hit = self._tl_cache.get(key)
+        if hit is not None:
+            return hit
+        lists: dict = {}
+        for tls, links in self._tl_index.items():
+            state = tls_states.get(tls)
+            if state is None:
+                continue
+            for k, idx in links:
+                ch = TL_CHANNEL.get(state[idx]) if idx < len(state) else None
+                if ch is not None:
+                    paths, stops = lists.setdefault(ch, ([], []))
+                    paths.append(self._tl_path_sl[k])
+                    stops.append(self._tl_stop_sl[k])
+        if len(self._tl_cache) > 1024:
+            self._tl_cache.clear()
+        self._tl_cache[key] = lists
+        return lists
 
     def footprints(self, ego_pose, frames: list[Boxes]) -> np.ndarray:
         """(H, W) uint8 mask (0/255) of the boxes of every frame, in the frame of `ego_pose`.
