@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import sys
 import warnings
 from pathlib import Path
@@ -151,12 +150,12 @@ def plot(rows: list[dict], scenario: str, path, metric: str = "reward", seeds: d
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
+    from sumo_bev.atomic import replacing
+
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.stem}.{os.getpid()}.tmp{p.suffix}")
-    fig.savefig(tmp, format=p.suffix.lstrip(".") or "png")
+    with replacing(p) as tmp:
+        fig.savefig(tmp, format=p.suffix.lstrip(".") or "png")
     plt.close(fig)
-    os.replace(tmp, p)
     return str(p)
 
 

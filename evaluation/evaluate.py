@@ -38,7 +38,6 @@ import argparse
 import csv
 import io
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -84,14 +83,9 @@ PROTOCOL_KEYS = ("scenario", "episodes", "aggressive", "control", "env", "seeds"
 
 
 def write_text_atomic(path, text: str):
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    with open(tmp, "w", newline="") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, p)
+    from sumo_bev.atomic import write_text
+
+    write_text(path, text, fsync=True)
 
 
 def write_csv_atomic(path, columns, rows):

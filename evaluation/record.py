@@ -13,7 +13,6 @@ no VAE: only the BEV panel and the text.
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
@@ -117,10 +116,10 @@ class EpisodeRecorder:
     def save(self, path) -> str:
         import imageio.v3 as iio
 
+        from sumo_bev.atomic import replacing
+
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-        iio.imwrite(tmp, np.stack(self.frames), extension=path.suffix, duration=int(round(1000 * self.dt * self.every)),
-                    loop=0)
-        os.replace(tmp, path)
+        with replacing(path) as tmp:
+            iio.imwrite(tmp, np.stack(self.frames), extension=path.suffix,
+                        duration=int(round(1000 * self.dt * self.every)), loop=0)
         return str(path)

@@ -8,11 +8,10 @@ conventions (vehicle centre, yaw in radians; see geometry.py).
 from __future__ import annotations
 
 import hashlib
-import os
-from pathlib import Path
 
 import numpy as np
 
+from .atomic import write_text
 from .config import EnvConfig
 from .geometry import centre_from_front, front_from_centre, sumo_angle_from_yaw, yaw_from_sumo_angle
 from .raster import Boxes
@@ -27,15 +26,6 @@ class SimulationError(RuntimeError):
     """SUMO refused a command; the message says which and why."""
 
 
-def _write_atomic(path: Path, text: str):
-    if path.is_file() and path.read_text() == text:
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 class SumoBridge:
     """One libsumo simulation of a scenario."""
 
@@ -48,7 +38,8 @@ class SumoBridge:
         xml = "<additional>\n" + vtypes_xml(cfg.traffic, "    ", cfg.ego.length_m, cfg.ego.width_m) + "\n</additional>\n"
         key = hashlib.sha1(xml.encode()).hexdigest()[:12]
         self.vtypes_file = cache_dir() / "vtypes" / f"vtypes-{key}.add.xml"
-        _write_atomic(self.vtypes_file, xml)
+        if not (self.vtypes_file.is_file() and self.vtypes_file.read_text() == xml):
+            write_text(self.vtypes_file, xml)
         self._sizes: dict[str, tuple[float, float]] = {}
         self.running = False
 

@@ -145,12 +145,10 @@ def load_yaml(path) -> dict:
 
 def write_yaml(obj, path) -> None:
     """Write a dataclass (or dict) as YAML atomically (temp file + rename)."""
+    from .atomic import write_text
+
     data = to_dict(obj) if dataclasses.is_dataclass(obj) else obj
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
-    os.replace(tmp, p)
+    write_text(path, yaml.safe_dump(data, sort_keys=False))
 
 
 def _need(cond: bool, where: str, name: str, msg: str):

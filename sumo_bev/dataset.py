@@ -28,17 +28,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import channels
+from .atomic import replacing, write_json
 from .config import BEVConfig, ConfigError, EnvConfig, SimConfig, TrafficConfig, from_dict, load_yaml, to_dict, write_yaml
 from .raster import Boxes
 
@@ -268,9 +267,8 @@ def build_shard(cfg_dict: dict, index: int, out_dir: str) -> dict:
     shapes = {"bev": (len(channels.CHANNELS), H, W), "rgb": (3, H, W), "route": (H, W), "plan": (H, W), "pred": (H, W)}
     dtypes = {"episode": np.int64, "step": np.int32, "seed": np.int64, "vehicles": np.int16, "speed": np.float32, "pose": np.float32}
     final = Path(out_dir) / shard_name(index)
-    tmp = final.with_name(f".{final.name}.{os.getpid()}.tmp")
     comp = None if cfg.compression == "none" else cfg.compression
-    with h5py.File(tmp, "w") as f:
+    with replacing(final) as tmp, h5py.File(tmp, "w") as f:
         for k, shape in shapes.items():
             data = np.stack(cols[k]) if N else np.zeros((0, *shape), np.uint8)
             f.create_dataset(k, data=data, chunks=(max(1, min(64, N)), *shape) if N else None, compression=comp if N else None)
@@ -283,7 +281,6 @@ def build_shard(cfg_dict: dict, index: int, out_dir: str) -> dict:
         f.attrs["frames"] = N
         f.attrs["shard"] = index
         f.attrs["complete"] = True
-    os.replace(tmp, final)
     return {"file": final.name, "index": index, "frames": N, "scenario": scen, "episodes": episodes}
 
 
@@ -311,12 +308,6 @@ def read_shard_entry(path: Path) -> dict | None:
 # --------------------------------------------------------------------------------------
 # Manifest and build
 # --------------------------------------------------------------------------------------
-
-
-def _write_json(path: Path, data: dict):
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
 
 
 def load_manifest(path) -> dict:
@@ -375,11 +366,11 @@ def build(out_dir, cfg: DatasetConfig, workers: int | None = None, executor: str
             if entry is not None:
                 man["shards"].append(entry)
                 done.add(idx)
-    for p in out.glob(".shard-*.tmp"):  # partial writes of killed workers
+    for p in out.glob(".shard-*.tmp.h5"):  # partial writes of killed workers
         p.unlink(missing_ok=True)
     man["shards"].sort(key=lambda s: s["index"])
     man["frames"] = int(sum(s["frames"] for s in man["shards"]))
-    _write_json(mp, man)
+    write_json(mp, man)
     write_yaml(cfg, out / "config.yaml")
     if man["frames"] >= cfg.frames and max_shards is None:
         return man
@@ -411,7 +402,7 @@ def build(out_dir, cfg: DatasetConfig, workers: int | None = None, executor: str
         man["shards"].sort(key=lambda s: s["index"])
         man["frames"] = int(sum(s["frames"] for s in man["shards"]))
         done.add(entry["index"])
-        _write_json(mp, man)
+        write_json(mp, man)
         new += 1
         per_shard = man["frames"] / len(man["shards"])
         if bar is not None:
@@ -585,11 +576,9 @@ def _sample_grid(root: Path, picks, png):
             if c == 0:
                 ax.set_ylabel(f"{entry['scenario'][:6]}\nep{entry['episodes'][0]['episode']} t{step}", fontsize=6)
     fig.tight_layout()
-    tmp = Path(png).with_name(f".{Path(png).name}.tmp.png")
-    Path(png).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(tmp, dpi=110)
+    with replacing(png) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
-    os.replace(tmp, png)
 
 
 # --------------------------------------------------------------------------------------

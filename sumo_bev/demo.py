@@ -19,16 +19,15 @@ discrete steering level.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import csv
 import math
-import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import replacing
 from .channels import CHANNELS, to_rgb
 
 # ------------------------------------------------------------------------------------
@@ -269,23 +268,9 @@ def channels_png(obs: np.ndarray, path: Path, title: str):
             ax.axis("off")
     fig.suptitle(title, fontsize=12)
     fig.tight_layout()
-    with _atomic(path) as tmp:
+    with replacing(path) as tmp:
         fig.savefig(tmp, format="png", dpi=100)
     plt.close(fig)
-
-
-@contextlib.contextmanager
-def _atomic(path: Path):
-    """Yield a temporary path beside `path`; move it into place only if the block succeeds."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def _interest(obs: np.ndarray) -> tuple:
@@ -353,7 +338,7 @@ def main(argv=None) -> int:
         end = "step limit"
         bar = tqdm(range(args.steps), desc="demo", unit="step", file=sys.stderr, mininterval=0.5)
         # frames are quantised to 8-bit palettes as they are made (the writer keeps them until it closes)
-        with _atomic(gif) as gif_tmp, iio.imopen(gif_tmp, "w", extension=".gif") as writer:
+        with replacing(gif) as gif_tmp, iio.imopen(gif_tmp, "w", extension=".gif") as writer:
             for _ in bar:
                 action, reason = driver.act(info)
                 obs, reward, terminated, truncated, info = env.step(action)
@@ -393,7 +378,7 @@ def main(argv=None) -> int:
         channels_png(observations[best], png, f"{env.scenario.name}, {args.vehicles} vehicles, step {rows[best]['step']} "
                                               f"(t = {rows[best]['time_s']:.1f} s), {env.cfg.bev.height}x{env.cfg.bev.width} BEV")
         csv_path = out / "episode.csv"
-        with _atomic(csv_path) as tmp:
+        with replacing(csv_path) as tmp:
             with open(tmp, "w", newline="") as f:
                 w = csv.DictWriter(f, fieldnames=list(rows[0]))
                 w.writeheader()

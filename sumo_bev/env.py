@@ -12,7 +12,6 @@ Collision, goal and off-road terminate; the time limit truncates; red lights onl
 """
 from __future__ import annotations
 
-import math
 from collections import deque
 
 import gymnasium as gym
@@ -20,10 +19,10 @@ import numpy as np
 
 from .bridge import SimulationError, SumoBridge
 from .channels import CHANNELS, to_rgb
-from .config import ConfigError, EnvConfig, TrafficConfig, merge
+from .config import ConfigError, EnvConfig, merge
 from .ego import EgoState, action_table, pure_pursuit, step_bicycle
 from .events import EventDetector
-from .geometry import Polyline, front_from_centre
+from .geometry import front_from_centre
 from .netmap import NetMap
 from .raster import BEVRenderer, Boxes
 from .scenario import Scenario, load

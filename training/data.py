@@ -33,13 +33,9 @@ import numpy as np
 import torch
 
 from sumo_bev import channels as ch
+from sumo_bev.dataset import FORMAT, DatasetError  # one format constant and one error type for readers and writer
 
-FORMAT = "sumo-bev-dataset/1"
 HEAD_KEYS = {"rec": "rgb", "plan": "plan", "pred": "pred"}
-
-
-class DatasetError(ValueError):
-    """A dataset directory, manifest or shard is missing, inconsistent or unreadable (message names it)."""
 
 
 def keys_for_heads(heads) -> tuple[str, ...]:

@@ -27,8 +27,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
-import os
 import random
 import sys
 import time
@@ -38,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sumo_bev.atomic import replacing, torch_save as save_atomic
 from sumo_bev.config import ConfigError, from_dict, load_yaml, to_dict, write_yaml
 
 METHODS = {
@@ -219,12 +218,6 @@ def make_vector_env(kwargs: dict, num_envs: int):
     return gym.vector.AsyncVectorEnv(fns, context="spawn")
 
 
-def save_atomic(obj, path: Path):
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 class CSVLog:
     """Append-only CSV; on resume rows beyond the checkpoint's step are dropped."""
 
@@ -336,9 +329,8 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                      "encoder": str(enc_path), "method": cfg.method, "state_dim": rep.state_dim,
                      "n_actions": n_actions, "control": cfg.control, "hidden": list(cfg.hidden)}, ck_path)
         if cfg.save_replay:
-            tmp = out / f".replay.{os.getpid()}.tmp.npz"
-            np.savez(tmp, **{k: np.asarray(v) for k, v in buffer.state_dict().items()})
-            os.replace(tmp, out / "replay.npz")
+            with replacing(out / "replay.npz") as tmp:
+                np.savez(tmp, **{k: np.asarray(v) for k, v in buffer.state_dict().items()})
 
     # the loop
     obs, _ = envs.reset(seed=int(rng.integers(0, 2**30)))

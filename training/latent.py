@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -62,9 +61,10 @@ def latent_stats(model, data_dir, cfg, frames: int = 4000, batch: int = 128, see
 
 
 def _save(fig, path: Path):
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
+    from sumo_bev.atomic import replacing
+
+    with replacing(path) as tmp:
+        fig.savefig(tmp, dpi=110)
 
 
 @torch.no_grad()

@@ -9,11 +9,12 @@ chunking, attributes and manifest follows the dataset builder's specification ex
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import h5py
 import numpy as np
+
+from sumo_bev.atomic import replacing
 
 from sumo_bev import channels as ch
 
@@ -148,8 +149,7 @@ def write_synthetic_dataset(path, episodes: int = 8, frames_per_episode: int = 4
         arrays["scenario"] = np.zeros(n, np.int16)
         arrays["pose"] = np.zeros((n, 3), np.float32)
         name = f"shard-{si:05d}.h5"
-        tmp = root / f".{name}.tmp"
-        with h5py.File(tmp, "w") as f:
+        with replacing(root / name) as tmp, h5py.File(tmp, "w") as f:
             for k, a in arrays.items():
                 if a.ndim >= 3:
                     f.create_dataset(k, data=a, chunks=(min(chunk, n),) + a.shape[1:], compression="lzf")
@@ -159,7 +159,6 @@ def write_synthetic_dataset(path, episodes: int = 8, frames_per_episode: int = 4
             f.attrs["channel_spec"] = spec_json
             f.attrs["scenarios"] = json.dumps(scenarios)
             f.attrs["frames"] = n
-        os.replace(tmp, root / name)
         manifest_shards.append({"file": name, "frames": n, "episodes": meta})
         total += n
     manifest = {"format": FORMAT, "channel_spec": spec,

@@ -25,7 +25,6 @@ import contextlib
 import csv
 import json
 import math
-import os
 import random
 import statistics
 import sys
@@ -38,6 +37,7 @@ import numpy as np
 import torch
 import yaml
 
+from sumo_bev.atomic import replacing, torch_save
 from sumo_bev import channels as ch
 from sumo_bev.config import ConfigError, from_dict, load_yaml, merge, to_dict, write_yaml
 
@@ -284,16 +284,7 @@ def _set_rng_state(st: dict):
     random.setstate((py[0], tuple(py[1]), py[2]))
 
 
-def save_atomic(obj, path: Path):
-    """torch.save to a temp file in the same directory, fsync, then os.replace."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+save_atomic = torch_save  # torch.save to a temp file, fsync, os.replace (sumo_bev.atomic)
 
 
 def load_checkpoint(path, map_location="cpu") -> dict:
@@ -695,11 +686,9 @@ def save_samples(run: _Run, samples: dict, path: Path, title: str = ""):
     if title:
         fig.suptitle(title, fontsize=8)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=80)
+    with replacing(path) as tmp:
+        fig.savefig(tmp, dpi=80)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 # --------------------------------------------------------------------------------------
