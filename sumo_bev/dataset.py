@@ -13,7 +13,7 @@ rename; the manifest (rewritten atomically) lists only complete shards. A build 
 any point leaves a valid dataset; re-running the same command resumes without duplicating
 frames (shard i always holds the same episodes).
 
-Shard datasets (first axis = frame, chunked, lzf): bev (N,11,H,W) u8, rgb (N,3,H,W) u8,
+Shard datasets (first axis = frame, chunked, lzf, fletcher32 checksums): bev (N,11,H,W) u8, rgb (N,3,H,W) u8,
 route / plan / pred (N,H,W) u8 (0..255), episode (N,) i64 (global id), step (N,) i32,
 seed (N,) i64, scenario (N,) i16 (index into attr "scenarios"), vehicles (N,) i16,
 speed (N,) f32 (m/s), pose (N,3) f32 (world x, y m, yaw rad). Attrs: complete, frames,
@@ -271,7 +271,8 @@ def build_shard(cfg_dict: dict, index: int, out_dir: str) -> dict:
     with replacing(final) as tmp, h5py.File(tmp, "w") as f:
         for k, shape in shapes.items():
             data = np.stack(cols[k]) if N else np.zeros((0, *shape), np.uint8)
-            f.create_dataset(k, data=data, chunks=(max(1, min(64, N)), *shape) if N else None, compression=comp if N else None)
+            f.create_dataset(k, data=data, chunks=(max(1, min(64, N)), *shape) if N else None, compression=comp if N else None,
+                             fletcher32=bool(N))  # per-chunk checksums: a damaged shard fails to read, never decodes silently
         for k, dt in dtypes.items():
             data = np.asarray(cols[k], dtype=dt) if N else np.zeros((0, 3) if k == "pose" else (0,), dt)
             f.create_dataset(k, data=data)

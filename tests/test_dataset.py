@@ -215,3 +215,19 @@ def test_bad_input_gives_clear_errors(tmp_path):
         from_dict(DatasetConfig, {"frame_evry": 2})
     with pytest.raises(ConfigError, match="bev.height"):
         from_dict(DatasetConfig, {"bev": {"height": "big"}})
+
+
+def test_damaged_shard_bytes_are_caught_by_checksums(tmp_path):
+    from training.data import BEVDataset
+
+    out = tmp_path / "ds"
+    man = build(out, _tiny_cfg(frames=1), workers=1, progress=False, max_shards=1)
+    shard = out / man["shards"][0]["file"]
+    with h5py.File(shard, "r") as f:
+        offset = f["bev"].id.get_chunk_info(0).byte_offset  # first compressed chunk of the BEV data
+    raw = bytearray(shard.read_bytes())
+    raw[offset + 64:offset + 4096] = bytes(4096 - 64)  # zero a run of bytes inside it
+    shard.write_bytes(bytes(raw))
+    ds = BEVDataset(out, keys=("bev",))
+    with pytest.raises(DatasetError, match=shard.name):
+        ds.read(np.arange(ds.frames), ("bev",))
