@@ -43,9 +43,16 @@ def collisions(ego_pose, ego_length: float, ego_width: float, others: Boxes, ids
     """Ids of vehicles whose boxes overlap the ego's box."""
     if len(others) == 0:
         return []
-    reach = 0.5 * (np.hypot(ego_length, ego_width) + np.hypot(others.length, others.width))
-    d2 = (others.poses[:, 0] - ego_pose[0]) ** 2 + (others.poses[:, 1] - ego_pose[1]) ** 2
-    cand = np.nonzero(d2 <= reach ** 2)[0]
+    # the two separating axes of the ego's own box, for all vehicles at once (exact rejection);
+    # only boxes that overlap on both go through the full four-axis test
+    c, s = np.cos(ego_pose[2]), np.sin(ego_pose[2])
+    dx, dy = others.poses[:, 0] - ego_pose[0], others.poses[:, 1] - ego_pose[1]
+    fwd, lat = np.abs(dx * c + dy * s), np.abs(-dx * s + dy * c)
+    rel = others.poses[:, 2] - ego_pose[2]
+    cr, sr = np.abs(np.cos(rel)), np.abs(np.sin(rel))
+    half_l, half_w = 0.5 * others.length, 0.5 * others.width
+    cand = np.nonzero((fwd <= 0.5 * ego_length + cr * half_l + sr * half_w)
+                      & (lat <= 0.5 * ego_width + sr * half_l + cr * half_w))[0]
     if len(cand) == 0:
         return []
     hit = obb_overlap(ego_pose, ego_length, ego_width, others.poses[cand], others.length[cand], others.width[cand])
