@@ -197,6 +197,12 @@ class BEVRenderer:
             if len(owner) == 0:
                 return
         pts = self._draw_pts(A, corners)
+        # keep only boxes that reach into the window (the square cull above keeps ~4x too many)
+        lo, hi_x, hi_y = -SCALE, (self.W + 1) * SCALE, (self.H + 1) * SCALE
+        x, y = pts[:, :, 0], pts[:, :, 1]
+        vis = (x.max(1) >= lo) & (x.min(1) <= hi_x) & (y.max(1) >= lo) & (y.min(1) <= hi_y)
+        if not vis.all():
+            pts, owner = pts[vis], owner[vis]
         bounds = np.searchsorted(owner, np.arange(len(groups) + 1))
         for k, (img, value, _) in enumerate(groups):
             if bounds[k + 1] > bounds[k]:
