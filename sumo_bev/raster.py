@@ -44,11 +44,6 @@ class Boxes:
     def __len__(self):
         return len(self.poses)
 
-    def near(self, xy, radius: float) -> "Boxes":
-        d2 = (self.poses[:, 0] - xy[0]) ** 2 + (self.poses[:, 1] - xy[1]) ** 2
-        m = d2 < radius * radius
-        return Boxes(self.poses[m], self.length[m], self.width[m])
-
     def shrunk_corners(self, shrink: float) -> np.ndarray:
         """(N,4,2) world corners of the boxes made `shrink` m shorter and narrower (cached per value)."""
         cache = self.__dict__.setdefault("_corners", {})
