@@ -12,16 +12,19 @@ DATA     ?= data/bev
 HEADS    ?= rec,plan,pred
 PROFILE  ?= cpu
 METHOD   ?= ours
-CONTROL  ?= full
+CONTROL  ?= speed
 SEED     ?= 0
-STEPS    ?= 100000
+STEPS    ?= 60000
+VAE_DIR  ?= runs/vae
 DEVICE   ?= auto
-AGGRESSIVE ?= 0.2
+AGGRESSIVE ?= $(if $(filter intersection5 intersection4,$(SCENARIO)),0.5,0.2)
 EPISODES ?= 100
 RUNS     ?= 3
 comma := ,
 HEADS_NAME = $(subst $(comma),_,$(HEADS))
-POLICIES = $(wildcard runs/rl/$(SCENARIO)/$(METHOD)/seed*/policy.pt)
+# trained here (runs/rl) if any, else the agents shipped under models/
+POLICIES = $(or $(wildcard runs/rl/$(SCENARIO)/$(METHOD)/seed*/policy.pt),$(wildcard models/$(SCENARIO)/$(METHOD)/seed*/policy.pt))
+GEN_POLICIES = $(or $(wildcard runs/rl/intersection5/$(METHOD)/seed*/policy.pt),$(wildcard models/intersection5/$(METHOD)/seed*/policy.pt))
 
 .PHONY: help setup nets test demo demo-env bench clean dataset train-vae train-rl evaluate generalise curves reproduce
 
@@ -33,8 +36,8 @@ help:
 	@echo "make nets    - build (netconvert) and check the shipped scenarios"
 	@echo "make dataset [FRAMES=20000 WORKERS=2 EXECUTOR=local|ray]  - BEV dataset under $(DATA)"
 	@echo "make train-vae [HEADS=rec,plan,pred PROFILE=cpu|paper]    - multi-head VAE under runs/vae/<heads>"
-	@echo "make train-rl SCENARIO=intersection5 [METHOD=ours CONTROL=full|speed SEED=0 STEPS=100000]"
-	@echo "make evaluate SCENARIO=... METHOD=... [AGGRESSIVE=0.5 RUNS=3 EPISODES=100]  - paper tables under runs/eval/ (control: the policy's)"
+	@echo "make train-rl SCENARIO=intersection5 [METHOD=ours CONTROL=speed|full SEED=0 STEPS=60000 VAE_DIR=runs/vae]"
+	@echo "make evaluate SCENARIO=... METHOD=... [RUNS=3 EPISODES=100]  - paper tables under runs/eval/ (runs/rl agents, else models/)"
 	@echo "make generalise [METHOD=...]  - intersection5 agents on intersection4 (paper Table IV)"
 	@echo "make curves   - learning curves of every run under runs/rl"
 	@echo "make reproduce [PROFILE=cpu|paper]  - the paper's experiments end to end"
@@ -72,14 +75,15 @@ train-vae: $(STAMP)
 
 train-rl: $(STAMP)
 	$(PY) -m training.dqn --scenario $(SCENARIO) --method $(METHOD) --control $(CONTROL) --seed $(SEED) \
-	    --steps $(STEPS) --device $(DEVICE) --aggressive $(AGGRESSIVE) --out runs/rl/$(SCENARIO)/$(METHOD)/seed$(SEED)
+	    --steps $(STEPS) --device $(DEVICE) --aggressive $(AGGRESSIVE) --vae-dir $(VAE_DIR) \
+	    --out runs/rl/$(SCENARIO)/$(METHOD)/seed$(SEED)
 
 evaluate: $(STAMP)
 	$(PY) -m evaluation.evaluate $(addprefix --policy ,$(POLICIES)) --scenario $(SCENARIO) \
 	    --aggressive $(AGGRESSIVE) --runs $(RUNS) --episodes $(EPISODES) --device $(DEVICE) --out runs/eval/$(SCENARIO)
 
 generalise: $(STAMP)
-	$(PY) -m evaluation.generalise $(addprefix --policy ,$(wildcard runs/rl/intersection5/$(METHOD)/seed*/policy.pt)) \
+	$(PY) -m evaluation.generalise $(addprefix --policy ,$(GEN_POLICIES)) \
 	    --aggressive $(AGGRESSIVE) --runs $(RUNS) --episodes $(EPISODES) --device $(DEVICE) \
 	    --out runs/eval/generalise
 

@@ -7,7 +7,7 @@
 For every vehicle count, every policy drives ``runs`` x ``episodes`` episodes greedily. The
 episode seeds are fixed, the same for every method and vehicle count, and disjoint from
 training (the env draws its own seeds below ``SELF_SEED_LIMIT = 2**30``):
-``seed = 2**30 + run * 100_000 + episode``.
+``seed = 2**30 + run * 100_000 + episode`` (``--seed-base`` changes the 2**30).
 
 Per run: crash % (episodes ending in a collision), success % (goal reached; an episode that
 ran a red light and then reached the goal counts as a success, as in the paper),
@@ -29,8 +29,11 @@ and more methods, vehicle counts or runs can be added later):
   count (see :mod:`evaluation.record`).
 
 Methods are named by the policy's ``method`` (or ``--label``, given once per ``--policy``).
-``--policy`` also takes a scripted baseline: ``always_brake``, ``always_accelerate``,
-``always_coast``, ``random``.
+``--policy`` also takes a scripted baseline (``always_brake``, ``always_accelerate``,
+``always_coast``, ``random``) or a privileged reference driver (``rule``, ``autopilot``; see
+:mod:`sumo_bev.drivers`). ``--references`` (default ``rule,autopilot,always_brake``) adds the
+ceiling and floor rows to every table. ``--seed-base N`` evaluates on another seed set:
+``seed = N + run * 100_000 + episode``.
 """
 from __future__ import annotations
 
@@ -51,9 +54,13 @@ EVAL_SEED_BASE = SELF_SEED_LIMIT
 RUN_STRIDE = 100_000
 
 
-def eval_seed(run: int, episode: int) -> int:
+REFERENCES = ("rule", "autopilot", "always_brake")
+"""Reference rows added to every table by default (ceiling: rule, autopilot; floor: always_brake)."""
+
+
+def eval_seed(run: int, episode: int, base: int = EVAL_SEED_BASE) -> int:
     """Seed of evaluation episode `episode` of run `run`: the same for every method and vehicle count."""
-    return EVAL_SEED_BASE + int(run) * RUN_STRIDE + int(episode)
+    return int(base) + int(run) * RUN_STRIDE + int(episode)
 
 
 EPISODE_COLUMNS = ["method", "vehicles", "run", "episode", "seed", "reward", "steps", "length_s", "success", "crash",
@@ -165,11 +172,11 @@ def policy_entries(policies, labels=None, encoders=None) -> list[dict]:
 
 
 def _inherited_env(described: list[dict]) -> dict:
-    """bev and ego sections of the policies' training env overrides (observation and action semantics)."""
+    """bev, ego and decision_s of the policies' training env overrides (observation and action semantics)."""
     found = {}
     for d in described:
         env = ((d.get("train_config") or {}).get("env") or {})
-        sub = {k: env[k] for k in ("bev", "ego") if k in env}
+        sub = {k: env[k] for k in ("bev", "ego", "decision_s") if k in env}
         for k, v in sub.items():
             if k in found and found[k][1] != v:
                 raise ValueError(f"policies were trained with different env.{k} settings ({found[k][0]}: {found[k][1]}, "
@@ -267,9 +274,10 @@ class UnitRunner:
             if k < task["record"]:
                 from evaluation.record import EpisodeRecorder
 
-                recorder = EpisodeRecorder(pol, env.max_steps, env.dt, task["record_every"], task["record_scale"],
+                recorder = EpisodeRecorder(pol, env.max_decisions, env.decision_s, task["record_every"], task["record_scale"],
                                            title=f"{pol.label}  {task['scenario']}  {task['vehicles']} veh  run {task['run']} ep {k}")
-            row = run_episode(env, pol, eval_seed(task["run"], k), task["vehicles"], task["aggressive"], on_reset, recorder)
+            row = run_episode(env, pol, eval_seed(task["run"], k, task["seed_base"]), task["vehicles"], task["aggressive"],
+                              on_reset, recorder)
             row.update(method=pol.label, vehicles=task["vehicles"], run=task["run"], episode=k)
             rows.append(row)
             if recorder is not None:
@@ -291,11 +299,16 @@ def _safe(s: str) -> str:
 
 
 def run_episode(env, policy, seed: int, vehicles: int, aggressive: float, on_reset=None, recorder=None) -> dict:
-    """One greedy episode; returns its per-episode row (counts taken from the env's info)."""
+    """One greedy episode; returns its per-episode row (counts taken from the env's info).
+
+    A privileged reference policy (one with ``attach``) is given the env after the reset.
+    """
     obs, info = env.reset(seed=int(seed), options={"vehicles": int(vehicles), "aggressive": float(aggressive)})
     policy.reset(int(seed))
     if on_reset is not None:
         on_reset(env)
+    if hasattr(policy, "attach"):
+        policy.attach(getattr(env, "unwrapped", env))
     total, steps = 0.0, 0
     while True:
         a = int(policy.act(obs[None])[0])
@@ -310,7 +323,7 @@ def run_episode(env, policy, seed: int, vehicles: int, aggressive: float, on_res
     if recorder is not None:
         recorder.add(obs, steps, float(info["speed"]), None, None, info["events"], final=True)
     ev, stats = info["events"], info["episode_stats"]
-    return {"seed": int(seed), "reward": round(total, 4), "steps": steps, "length_s": round(steps * env.dt, 4),
+    return {"seed": int(seed), "reward": round(total, 4), "steps": steps, "length_s": round(float(info["time_s"]), 4),
             "success": int(bool(ev.get("goal_reached"))), "crash": int(bool(ev.get("collision"))),
             "off_road": int(bool(ev.get("off_road"))), "red_lights": int(stats.get("red_lights", 0)),
             "red_light": int(stats.get("red_lights", 0) > 0), "timeout": int(bool(trunc and not term)),
@@ -400,8 +413,12 @@ def _cells(summary, methods, vehicles, metric, better, nd, bold=True):
 def _protocol_text(cfg: dict, runs: int) -> str:
     return (f"{runs} run{'s' if runs != 1 else ''} of {cfg['episodes']} episode{'s' if cfg['episodes'] != 1 else ''} each, mean ± std over the runs "
             f"(population std, ddof=0); scenario {cfg['scenario']}, {cfg['aggressive'] * 100:g} % aggressive drivers, "
-            f"control '{cfg['control']}', greedy policies, fixed evaluation seeds 2**30 + 100000*run + episode "
-            f"(the same for every method)")
+            f"control '{cfg['control']}', decision interval {_decision_s(cfg)} s, greedy policies, fixed evaluation seeds "
+            f"{(cfg.get('seeds') or {}).get('formula', '2**30 + run * 100000 + episode')} (the same for every method)")
+
+
+def _decision_s(cfg: dict):
+    return (cfg.get("env") or {}).get("decision_s", EnvConfig().decision_s)
 
 
 def metric_caption(metric: str) -> str:
@@ -466,8 +483,11 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
              episodes: int = 100, aggressive: float = 0.2, control: str | None = None, env: dict | None = None,
              labels=None, encoders=None, device: str = "cpu", record: int = 0, record_every: int = 2,
              record_scale: int = 2, workers: int = 1, threads: int | None = None, progress: bool = True,
-             on_reset=None, style: str = "separate", title: str = "", extra_config: dict | None = None) -> dict:
+             on_reset=None, style: str = "separate", title: str = "", extra_config: dict | None = None,
+             seed_base: int = EVAL_SEED_BASE) -> dict:
     """Run the protocol (see module docstring); returns {'units_run', 'episodes_run', 'results', 'summary', 'out', 'gifs'}.
+
+    seed_base: first evaluation seed (episode seeds are seed_base + run * 100000 + episode).
 
     policies: paths of policy.pt files or scripted names. env: EnvConfig overrides (nested dict).
     on_reset(env): called after every reset, before the first action (in-process only; tests use it to
@@ -482,6 +502,9 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
         raise ValueError("--workers, --record-every and --record-scale must be >= 1, --record >= 0")
     if workers > 1 and on_reset is not None:
         raise ValueError("on_reset hooks run in-process only: use workers=1")
+    if isinstance(seed_base, bool) or not isinstance(seed_base, (int, np.integer)) or not 0 <= int(seed_base) < 2**31 - RUN_STRIDE * max(runs, 1):
+        raise ValueError(f"--seed-base must be an integer in [0, 2**31 - {RUN_STRIDE} * runs), got {seed_base!r}")
+    seed_base = int(seed_base)
     import torch
 
     if threads:
@@ -498,8 +521,8 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
     pols, descs, control, env_over = preflight(entries, control, env or {}, device)
     methods = [p.label for p in pols]
     cfg = {"scenario": str(scenario), "episodes": int(episodes), "aggressive": float(aggressive), "control": control,
-           "env": env_over, "seeds": {"base": EVAL_SEED_BASE, "run_stride": RUN_STRIDE,
-                                      "formula": "2**30 + run * 100000 + episode"},
+           "env": env_over, "seeds": {"base": seed_base, "run_stride": RUN_STRIDE,
+                                      "formula": f"{seed_base} + run * {RUN_STRIDE} + episode"},
            "vehicles": vehicles, "runs": int(runs), "device": device, "record": int(record),
            "record_every": int(record_every), "policies": descs, **(extra_config or {})}
 
@@ -539,7 +562,8 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
                 tasks.append({"entry": e, "vehicles": v, "run": run, "episodes": int(episodes), "control": control,
                               "device": device, "aggressive": float(aggressive), "scenario": str(scenario),
                               "env_kwargs": env_kwargs, "record": int(record) if run == 0 else 0,
-                              "record_every": int(record_every), "record_scale": int(record_scale), "out": str(out)})
+                              "record_every": int(record_every), "record_scale": int(record_scale), "out": str(out),
+                              "seed_base": seed_base})
 
     gifs: list[str] = []
 
@@ -561,7 +585,7 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
         rows = res["rows"]
         ep_rows.extend(rows)
         results.append(_round({"scenario": str(scenario), "method": label, "vehicles": v, "run": run,
-                               **run_metrics(rows), "first_seed": eval_seed(run, 0)}))
+                               **run_metrics(rows), "first_seed": eval_seed(run, 0, seed_base)}))
         gifs.extend(res["gifs"])
         write_all()
 
@@ -612,9 +636,14 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
 
 def build_parser(prog: str, description: str, default_scenario: str) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", action="append", required=True,
-                    help="policy.pt of training.dqn (or its checkpoint.pt), or a scripted baseline "
-                         "(always_brake, always_accelerate, always_coast, random); repeat for more methods")
+    ap.add_argument("--policy", action="append", default=[],
+                    help="policy.pt of training.dqn (or its checkpoint.pt), a scripted baseline (always_brake, "
+                         "always_accelerate, always_coast, random) or a reference driver (rule, autopilot); repeat for more")
+    ap.add_argument("--references", default=",".join(REFERENCES),
+                    help=f"reference rows added to the tables (default {','.join(REFERENCES)}; 'none' for none)")
+    ap.add_argument("--seed-base", type=int, default=EVAL_SEED_BASE,
+                    help=f"first evaluation seed; seeds are BASE + run * {RUN_STRIDE} + episode (default 2**30 = {EVAL_SEED_BASE}, "
+                         f"disjoint from training)")
     ap.add_argument("--label", action="append", help="name of the method in the tables, once per --policy (default: its method)")
     ap.add_argument("--encoder", action="append", help="VAE checkpoint to use instead of the one stored in the policy, once per --policy")
     ap.add_argument("--scenario", default=default_scenario, help=f"scenario name or YAML (default {default_scenario})")
@@ -637,11 +666,28 @@ def build_parser(prog: str, description: str, default_scenario: str) -> argparse
     return ap
 
 
+def with_references(policies, references: str) -> list[str]:
+    """The --policy list plus the --references names not already in it."""
+    refs = [] if str(references).strip().lower() in ("", "none") else [r.strip() for r in str(references).split(",") if r.strip()]
+    from evaluation.policies import REFERENCE, SCRIPTED
+
+    bad = [r for r in refs if r not in SCRIPTED + REFERENCE]
+    if bad:
+        raise ValueError(f"--references: unknown name(s) {bad}: choose from {', '.join(SCRIPTED + REFERENCE)} or 'none'")
+    pols = list(policies or [])
+    return pols + [r for r in refs if r not in pols]
+
+
 def run_cli(a, style: str = "separate", title: str = "", extra_config: dict | None = None) -> int:
     try:
-        res = evaluate(a.policy, a.out, scenario=a.scenario, vehicles=a.vehicles, runs=a.runs, episodes=a.episodes,
-                       aggressive=a.aggressive, control=a.control, env=parse_sets(a.set), labels=a.label,
-                       encoders=a.encoder, device=a.device, record=a.record, record_every=a.record_every,
+        if a.label and len(a.label) != len(a.policy):
+            raise ValueError(f"--label given {len(a.label)} times for {len(a.policy)} --policy: give it once per policy or not at all")
+        policies = with_references(a.policy, a.references)
+        labels = (a.label + [None] * (len(policies) - len(a.policy))) if a.label else None
+        encoders = (a.encoder + [None] * (len(policies) - len(a.policy))) if a.encoder else None
+        res = evaluate(policies, a.out, seed_base=a.seed_base, scenario=a.scenario, vehicles=a.vehicles, runs=a.runs, episodes=a.episodes,
+                       aggressive=a.aggressive, control=a.control, env=parse_sets(a.set), labels=labels,
+                       encoders=encoders, device=a.device, record=a.record, record_every=a.record_every,
                        record_scale=a.record_scale, workers=a.workers, threads=a.threads, progress=not a.no_progress,
                        style=style, title=title, extra_config=extra_config)
     except (ConfigError, FileNotFoundError, ValueError) as e:

@@ -11,8 +11,9 @@ Every policy maps a batch of uint8 BEV observations ``(B, 11, H, W)`` to integer
     actions = pi.act(obs[None])
 
 ``load_policy`` accepts a ``policy.pt`` (or a trainer ``checkpoint.pt``, whose online
-Q-network is used), or the name of a scripted policy (:data:`SCRIPTED`, optionally written
-``scripted:NAME``). Errors: FileNotFoundError for a missing policy or encoder checkpoint,
+Q-network is used), the name of a scripted policy (:data:`SCRIPTED`, optionally written
+``scripted:NAME``) or of a privileged reference driver (:data:`REFERENCE`: ``rule``,
+``autopilot``; these read the simulation through ``attach(env)``, see :mod:`sumo_bev.drivers`). Errors: FileNotFoundError for a missing policy or encoder checkpoint,
 ValueError for an unreadable file, an unknown method, an encoder whose channel spec,
 heads or state size do not fit, or a policy trained for another control mode.
 """
@@ -30,6 +31,8 @@ from sumo_bev.ego import action_table
 SCRIPTED = ("always_brake", "always_accelerate", "always_coast", "random")
 """Scripted policies: constant full brake / full throttle / coasting (no steering), or uniform random actions
 (seeded by the episode seed, so reproducible)."""
+REFERENCE = ("rule", "autopilot")
+"""Privileged reference drivers (sumo_bev.drivers): they read the simulation, not the BEV."""
 
 
 class Policy(Protocol):
@@ -101,6 +104,53 @@ class ScriptedPolicy:
                 "control": self.control, "action": self.action}
 
 
+class ReferencePolicy:
+    """A privileged reference driver: ``rule`` (sumo_bev.drivers.RuleDriver) or ``autopilot`` (SUMO drives the ego).
+
+    Needs the env: ``attach(env)`` after every reset (evaluation.evaluate.run_episode does it).
+    """
+
+    def __init__(self, name: str, control: str = "speed", ego: EgoConfig | None = None, label: str | None = None):
+        if name not in REFERENCE:
+            raise ValueError(f"unknown reference driver {name!r}: choose one of {', '.join(REFERENCE)}")
+        self.name, self.control = name, control
+        self.n_actions = len(action_table(ego or EgoConfig(), control))
+        self.label = label or name
+        self.method = f"reference:{name}"
+        self.env = None
+        self.driver = None
+        if name == "rule":
+            from sumo_bev.drivers import RuleDriver
+
+            self.driver = RuleDriver()
+
+    def reset(self, seed: int) -> None:
+        self.env = None
+
+    def attach(self, env) -> None:
+        if env.cfg.control != self.control:
+            raise ValueError(f"reference driver {self.name!r} was built for control {self.control!r}, the env has {env.cfg.control!r}")
+        self.env = env
+        if self.driver is not None:
+            self.driver.attach(env)
+        else:
+            env.drive_by_sumo()
+
+    def act(self, bev) -> np.ndarray:
+        n = len(_batch(bev))
+        if self.env is None:
+            raise RuntimeError(f"reference driver {self.name!r} reads the simulation: call attach(env) after reset()")
+        if self.driver is None:
+            return np.zeros(n, np.int64)  # SUMO drives; the env ignores the action
+        return np.full(n, self.driver.act(self.env), np.int64)
+
+    def explain(self, bev) -> dict | None:
+        return None
+
+    def describe(self) -> dict:
+        return {"kind": "reference", "name": self.name, "label": self.label, "method": self.method, "control": self.control}
+
+
 class LearnedPolicy:
     """Frozen VAE state pipeline + Q-network of a trained DQN, greedy."""
 
@@ -150,8 +200,9 @@ class LearnedPolicy:
 
 
 def is_scripted(spec: str) -> bool:
+    """A scripted baseline or reference driver by name (not a checkpoint file)."""
     s = str(spec)
-    return s.startswith("scripted:") or (s in SCRIPTED and not Path(s).exists())
+    return s.startswith("scripted:") or (s in SCRIPTED + REFERENCE and not Path(s).exists())
 
 
 def read_policy_file(path) -> dict:
@@ -231,6 +282,8 @@ def load_policy(spec, control: str | None = None, label: str | None = None, enco
     s = str(spec)
     if is_scripted(s):
         name = s.split(":", 1)[1] if s.startswith("scripted:") else s
+        if name in REFERENCE:
+            return ReferencePolicy(name, control or "speed", ego, label)
         return ScriptedPolicy(name, control or "speed", ego, label)
     pol = load_learned(s, label, encoder, device)
     if control is not None and control != pol.control:

@@ -125,8 +125,9 @@ DETAIL = {"sumo_step": "sumo_step", "vehicle_ids": "queries", "others": "queries
 SUMMARY = ("sumo_step", "queries", "raster", "events", "other")
 
 
-def measure_raw(scenario: str, vehicles: int, steps: int, n_blocks: int, seed: int = 0) -> dict:
-    """libsumo alone with the env's options and traffic: top-up + step + all poses per step."""
+def measure_raw(scenario: str, vehicles: int, steps: int, n_blocks: int, seed: int = 0, control: str = "full") -> dict:
+    """libsumo alone with the env's options (those of `control`: the sublane model for 'full' only) and
+    traffic: top-up + step + all poses per step."""
     from .bridge import SumoBridge
     from .config import EnvConfig, merge
     from .netmap import NetMap
@@ -134,7 +135,7 @@ def measure_raw(scenario: str, vehicles: int, steps: int, n_blocks: int, seed: i
     from .traffic import BackgroundTraffic
 
     sc = load(scenario)
-    cfg = merge(EnvConfig(), {"traffic": {"vehicles": vehicles}})
+    cfg = merge(EnvConfig(), {"traffic": {"vehicles": vehicles}, "control": control})
     nm = NetMap.load(sc.net_file)
     bridge = SumoBridge(sc, cfg)
     try:
@@ -169,11 +170,15 @@ def measure_raw(scenario: str, vehicles: int, steps: int, n_blocks: int, seed: i
 
 def measure_env(scenario: str, vehicles: int, steps: int, n_blocks: int, seed: int = 0, policy: str = "scripted",
                 warm_steps: int = 20) -> dict:
-    """env.step() rate with the BEV observation and its split into parts (timed from outside)."""
+    """env.step() rate with the BEV observation and its split into parts (timed from outside).
+
+    One env step = one SUMO step here (decision_s = step_length), so env and raw rates compare
+    step for step; control 'full' (sublane model on, as in measure_raw's default).
+    """
     from . import make
     from .demo import ScriptedDriver
 
-    env = make(scenario, vehicles=vehicles, seed=seed)
+    env = make(scenario, vehicles=vehicles, seed=seed, decision_s=0.1)
     timer = PartTimer()
     pc = time.perf_counter
     try:
@@ -328,18 +333,25 @@ def vae_section(args) -> dict:
 
 @section("agent")
 def agent_section(args) -> dict:
-    """Closed-loop DQN agent steps/s on intersection5 at 100 vehicles (env + encoder + DQN update)."""
+    """Closed-loop DQN training speed on intersection5 at 100 vehicles (env + encoder + DQN update), the
+    default decision interval and the tables' speed control: agent steps/s and simulated seconds per
+    wall second, against raw SUMO with the same options measured in the same run."""
     import shutil
     import tempfile
 
     from training.dqn import DQNConfig, Stage, train
     from training.vae import write_untrained_checkpoint
 
+    from .config import EnvConfig
+
     tmp = Path(tempfile.mkdtemp(prefix="sumo-bev-bench-agent-"))
     out = {}
     try:
         enc = tmp / "vae.pt"
         write_untrained_checkpoint(enc, heads=("rec", "plan", "pred"), profile="cpu")  # speed does not need training
+        raw = measure_raw("intersection5", 100, max(500, args.steps), args.blocks, args.seed, control="speed")
+        step_length = EnvConfig().sim.step_length
+        out["raw_sim_s_per_s"] = round(raw["raw_steps_per_s"] * step_length, 1)
         for n in (1, 2):
             timer = PartTimer()
 
@@ -350,10 +362,12 @@ def agent_section(args) -> dict:
 
             steps = max(200, args.steps // 5)
             cfg = DQNConfig(scenario="intersection5", method="ours", encoder=str(enc), total_steps=steps, num_envs=n,
-                            learning_starts=min(100, steps // 4), curriculum=[Stage(100, 0)], progress=False,
-                            checkpoint_every=10**9)
+                            control="speed", learning_starts=min(100, steps // 4), curriculum=[Stage(100, 0)],
+                            progress=False, checkpoint_every=10**9)
             summary = train(cfg, tmp / f"run{n}", instrument=instrument)
-            out[f"steps_per_s_{n}_env{'s' if n > 1 else ''}"] = round(summary["steps_per_s"], 1)
+            sfx = f"{n}_env{'s' if n > 1 else ''}"
+            out[f"steps_per_s_{sfx}"] = round(summary["steps_per_s"], 1)
+            out[f"sim_s_per_s_{sfx}"] = round(summary["sim_s_per_s"], 1)
             if n == 1:
                 t = summary["time_s"]
                 total = t["total"]
@@ -363,8 +377,13 @@ def agent_section(args) -> dict:
                 parts["loop_other"] = total - sum(parts.values())
                 out["share"] = {k: round(v / total, 3) for k, v in parts.items()}
                 out["overhead_share"] = round(1.0 - (parts["sumo"] + parts["raster"] + parts["encoder"]) / total, 3)
-            log(f"agent: {n} env(s): {summary['steps_per_s']:.1f} steps/s")
-        out["note"] = "untrained CPU-profile VAE (speed only), hazard on, train_every=4; shares from the 1-env run"
+            log(f"agent: {n} env(s): {summary['steps_per_s']:.1f} steps/s, {summary['sim_s_per_s']:.1f} sim s/s")
+        out["sim_s_per_s"] = max(out["sim_s_per_s_1_env"], out["sim_s_per_s_2_envs"])
+        out["sim_over_raw"] = round(out["sim_s_per_s"] / out["raw_sim_s_per_s"], 3)
+        out["decision_s"] = EnvConfig().decision_s
+        out["note"] = ("untrained CPU-profile VAE (speed only), hazard on, control 'speed' (no sublane model), default "
+                       "decision interval and trainer settings; sim_s_per_s = the better of 1 and 2 envs; raw = one "
+                       "libsumo process with the same options, same run; shares from the 1-env run")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return out

@@ -45,14 +45,15 @@ class SumoBridge:
 
     def sumo_args(self, seed: int) -> list[str]:
         c = self.cfg.sim
+        lateral = self.cfg.lateral_resolution
         args = [sumo_binary("sumo"), "-n", str(self.scenario.net_file), "-a", str(self.vtypes_file),
                 "--step-length", f"{c.step_length}", "--seed", str(int(seed)), "--begin", "0",
                 "--no-step-log", "true", "--no-warnings", "true", "--xml-validation", "never",
                 "--collision.action", "warn", "--collision.check-junctions", "true",
                 "--collision.mingap-factor", "0", "--time-to-teleport", f"{c.time_to_teleport}",
                 "--default.action-step-length", f"{c.step_length}", "--quit-on-end", "false"]
-        if c.lateral_resolution > 0:
-            args += ["--lateral-resolution", f"{c.lateral_resolution}"]
+        if lateral > 0:
+            args += ["--lateral-resolution", f"{lateral}"]
         return args + list(c.extra_args)
 
     def start(self, seed: int):
@@ -137,6 +138,31 @@ class SumoBridge:
         centre = centre_from_front(pos, yaw, lw[:, 0])
         return others, Boxes(np.column_stack([centre, yaw]), lw[:, 0], lw[:, 1])
 
+    def shift_signals(self, rng: np.random.Generator) -> dict[str, float]:
+        """Move every signal program to a uniformly random point of its cycle; returns the offsets (s).
+
+        Call right after start(): the program then runs on from that point (phase and its
+        remaining duration set through libsumo).
+        """
+        tl = self.traci.trafficlight
+        out = {}
+        for t in sorted(self.scenario_tls):
+            logic = next((lg for lg in tl.getAllProgramLogics(t) if lg.programID == tl.getProgram(t)), None)
+            if logic is None or not logic.phases:
+                continue
+            durations = np.array([float(ph.duration) for ph in logic.phases])
+            cycle = float(durations.sum())
+            if cycle <= 0:
+                continue
+            u = float(rng.uniform(0.0, cycle))
+            ends = np.cumsum(durations)
+            i = int(np.searchsorted(ends, u, side="right"))
+            i = min(i, len(durations) - 1)
+            tl.setPhase(t, i)
+            tl.setPhaseDuration(t, max(float(ends[i] - u), self.cfg.sim.step_length))
+            out[t] = u
+        return out
+
     def tls_states(self) -> dict[str, str]:
         tl = self.traci.trafficlight
         return {t: tl.getRedYellowGreenState(t) for t in self.scenario_tls}
@@ -156,6 +182,26 @@ class SumoBridge:
             v.setLaneChangeMode(EGO_ID, 0)
         except Exception as e:
             raise SimulationError(f"SUMO refused the ego on route {route_edges}: {e}") from None
+
+    def hand_over_ego(self, max_speed: float, min_gap: float = 2.5):
+        """Let SUMO's driver model drive the ego along its route from now on, up to `max_speed` m/s.
+
+        Safe speeds and right of way as for any SUMO car; lane changes only where the route
+        needs them (laneChangeMode 513: strategic, respecting others), so it keeps the lanes
+        of the env's route centre line.
+        """
+        v = self.traci.vehicle
+        v.setSpeedMode(EGO_ID, 31)
+        v.setLaneChangeMode(EGO_ID, 513)
+        v.setMinGap(EGO_ID, min_gap)
+        v.setMaxSpeed(EGO_ID, max_speed)
+
+    def ego_state(self) -> tuple[np.ndarray, float, float]:
+        """(centre pose (x, y, yaw) in the world frame, speed m/s, acceleration m/s^2) of the ego as SUMO has it."""
+        v = self.traci.vehicle
+        yaw = float(yaw_from_sumo_angle(v.getAngle(EGO_ID)))
+        c = centre_from_front(np.asarray(v.getPosition(EGO_ID), dtype=np.float64), yaw, v.getLength(EGO_ID))
+        return np.array([c[0], c[1], yaw]), float(v.getSpeed(EGO_ID)), float(v.getAcceleration(EGO_ID))
 
     def ego_in_sim(self, ids: list[str]) -> bool:
         return EGO_ID in ids

@@ -6,6 +6,7 @@ field by its dotted path (``bev.height``) and, for files, the file.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import types
 import typing
@@ -92,6 +93,13 @@ def from_dict(cls, data: dict, where: str = ""):
     if unknown:
         name = ".".join(p for p in (where, str(unknown[0])) if p)
         raise ConfigError(f"unknown field '{name}' (known: {', '.join(sorted(fields))})")
+    presets = getattr(cls, "PRESETS", None)
+    if presets is not None and "preset" in data:
+        name = data["preset"]
+        if name not in presets:
+            where_p = ".".join(p for p in (where, "preset") if p)
+            raise ConfigError(f"{where_p}: unknown preset {name!r}: choose one of {', '.join(presets)}")
+        data = {**presets[name], **data}
     missing = [n for n, f in fields.items() if f.init and n not in data
                and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
     if missing:
@@ -113,7 +121,9 @@ def merge(obj, overrides: dict, where: str = ""):
 
     def deep(base, upd, path):
         for k, v in upd.items():
-            if isinstance(v, dict) and isinstance(base.get(k), dict):
+            if isinstance(v, dict) and "preset" in v:
+                base[k] = dict(v)  # a preset replaces the section's old values (from_dict fills it from the preset)
+            elif isinstance(v, dict) and isinstance(base.get(k), dict):
                 deep(base[k], v, f"{path}.{k}" if path else k)
             else:
                 base[k] = v
@@ -230,33 +240,65 @@ class EgoConfig:
         _need(len(self.steer_levels) >= 1 and all(-1 <= a <= 1 for a in self.steer_levels), where, "steer_levels", "needs values in [-1, 1]")
 
 
+REWARD_PRESETS: dict[str, dict] = {
+    "default": {},
+    # The paper's per-step weights at its 0.1 s step (speed term up to +10 per step, -0.1 per step, ...),
+    # written as rates: at step_length 0.1 s every step gets exactly the paper's value.
+    "paper": {"collision": -200.0, "speed_weight": 10.0, "overspeed": -100.0, "off_route": -10.0, "steer": -5.0,
+              "lateral_accel": -2.0, "red_light": -10.0, "time": -1.0, "off_road": -200.0, "goal": 0.0},
+}
+"""Named reward weight sets; ``reward={'preset': 'paper'}`` starts from one (other fields still override)."""
+
+
 @dataclass
 class RewardConfig:
-    """Reward weights (paper §V-B). Every term is also reported in ``info['reward_terms']``."""
+    """Reward weights in physical units (paper §V-B terms): rates are per second or per metre,
+    penalties per event, so a return does not depend on ``decision_s`` or ``step_length``.
 
-    collision: float = -200.0
-    """Added once when the ego collides (the episode ends)."""
+    Every term is reported in ``info['reward_terms']``. The defaults keep the paper's ratios
+    between the rate terms at a tenth of its scale (speed term: 1 per metre instead of
+    10 per metre) and set the event penalties so that waiting for green beats running the
+    red and a crash never pays for the time it saves (the arithmetic is in the README).
+    ``preset: paper`` gives the paper's per-step weights exactly (at the paper's 0.1 s step).
+    """
+
+    preset: str = "default"
+    """Name in REWARD_PRESETS the other fields start from ('default' or 'paper')."""
+    collision: float = -300.0
+    """Added once when the ego collides (the episode ends). Paper: -200."""
     speed_weight: float = 1.0
-    """Speed term = speed_weight * speed (m/s) ..."""
+    """Speed term per metre driven: speed_weight * min(speed, target_speed) * elapsed seconds. Paper: 10 (1 per 0.1 s step per m/s)."""
     target_speed: float = 10.0
-    """... up to this speed (m/s); above it the term is capped and `overspeed` is added."""
+    """m/s; above it the speed term is capped and `overspeed` is added."""
     overspeed: float = -10.0
+    """Per second above target_speed. Paper: -100 (-10 per step)."""
     off_route: float = -1.0
-    """Added each step the ego centre is farther than `off_route_distance` from the route."""
+    """Per second with the ego centre farther than `off_route_distance` from the route. Paper: -10 (-1 per step)."""
     off_route_distance: float = 2.5
     steer: float = -0.5
-    """Times steering command^2 (command = fraction of max wheel angle)."""
+    """Per second, times steering command^2 (command = fraction of max wheel angle). Paper: -5."""
     lateral_accel: float = -0.2
-    """Times |lateral acceleration| (m/s^2)."""
-    red_light: float = -10.0
-    """Added per red stop line crossed (the episode goes on)."""
+    """Per second, times |lateral acceleration| (m/s^2). Paper: -2."""
+    red_light: float = -150.0
+    """Added per red stop line crossed (the episode goes on). Paper: -10."""
     time: float = -0.1
-    """Added every step."""
-    off_road: float = -200.0
+    """Per second. Paper: -1 (-0.1 per step)."""
+    off_road: float = -300.0
     """Added when the ego centre leaves the drivable area (episode ends). Not in the paper:
     CARLA's kerbs keep a car on the map, SUMO does not, so leaving is treated like a crash."""
     goal: float = 0.0
     """Added when the goal is reached (the paper has no goal bonus)."""
+
+    PRESETS = REWARD_PRESETS  # (class attribute, not a field: from_dict starts from PRESETS[preset])
+
+    def validate(self, where=""):
+        _need(self.preset in REWARD_PRESETS, where, "preset", f"unknown preset {self.preset!r}: choose one of {', '.join(REWARD_PRESETS)}")
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float):
+                _need(math.isfinite(v), where, f.name, f"must be a finite number, got {v!r}")
+        _need(self.target_speed > 0, where, "target_speed", "must be > 0")
+        _need(self.off_route_distance > 0, where, "off_route_distance", "must be > 0")
 
 
 @dataclass
@@ -284,12 +326,17 @@ class SimConfig:
 
     step_length: float = 0.1
     """Seconds per simulation step (the ego's control period)."""
-    lateral_resolution: float = 0.8
-    """Sublane resolution in metres so neighbours react to an ego straddling a lane line; 0 disables."""
+    lateral_resolution: float | None = None
+    """Sublane resolution in metres so neighbours react to an ego straddling a lane line; 0 disables.
+    None = 0.8 with control 'full' (the ego can straddle lane lines) and 0 with 'speed' (the route
+    tracker keeps it in its lane; the sublane model makes SUMO about 3x slower)."""
     warmup_s: float | None = None
     """Seconds of traffic before the ego enters; None = the scenario's value."""
     episode_length_s: float | None = None
     """Episode time limit; None = the scenario's value."""
+    random_signal_offset: bool = True
+    """Start every signal program at a random point of its cycle, drawn from the episode seed, so
+    the ego meets every phase; False = the program's own offset (the same phase every episode)."""
     time_to_teleport: float = 120.0
     """SUMO's jam teleport time (s); -1 disables."""
     extra_args: list[str] = field(default_factory=list)
@@ -297,9 +344,10 @@ class SimConfig:
 
     def validate(self, where=""):
         _need(0 < self.step_length <= 1.0, where, "step_length", "must be in (0, 1] seconds")
-        _need(self.lateral_resolution >= 0, where, "lateral_resolution", "must be >= 0")
-        _need(self.warmup_s is None or self.warmup_s >= 0, where, "warmup_s", "must be >= 0")
-        _need(self.episode_length_s is None or self.episode_length_s > 0, where, "episode_length_s", "must be > 0")
+        _need(self.lateral_resolution is None or self.lateral_resolution >= 0, where, "lateral_resolution", "must be >= 0")
+        _need(self.warmup_s is None or 0 <= self.warmup_s < 1e6, where, "warmup_s", "must be in [0, 1e6) seconds")
+        _need(self.episode_length_s is None or 0 < self.episode_length_s < 1e6, where, "episode_length_s",
+              "must be in (0, 1e6) seconds")
 
 
 @dataclass
@@ -315,6 +363,10 @@ class EnvConfig:
 
     control: str = "full"
     """'full': 9 actions (acceleration x steering); 'speed': 3 acceleration actions, route tracker steers."""
+    decision_s: float = 0.5
+    """Seconds per env step (action repeat): the action is held for decision_s / sim.step_length SUMO
+    steps, rewards summed; events are checked every SUMO step and the first terminating one ends
+    the step there. The BEV is rendered once per env step. 0.1 = one SUMO step (the paper's 10 Hz)."""
     bev: BEVConfig = field(default_factory=BEVConfig)
     ego: EgoConfig = field(default_factory=EgoConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -328,3 +380,17 @@ class EnvConfig:
     def validate(self, where=""):
         _need(self.control in ("full", "speed"), where, "control", f"must be 'full' or 'speed', got {self.control!r}")
         _need(self.goal_tolerance_m > 0, where, "goal_tolerance_m", "must be > 0")
+        k = self.decision_s / self.sim.step_length
+        _need(self.decision_s > 0 and abs(k - round(k)) < 1e-6 and round(k) >= 1, where, "decision_s",
+              f"must be a positive multiple of sim.step_length ({self.sim.step_length} s), got {self.decision_s}")
+
+    @property
+    def action_repeat(self) -> int:
+        """SUMO steps per env step."""
+        return int(round(self.decision_s / self.sim.step_length))
+
+    @property
+    def lateral_resolution(self) -> float:
+        """The sublane resolution SUMO runs with (see SimConfig.lateral_resolution)."""
+        lr = self.sim.lateral_resolution
+        return (0.8 if self.control == "full" else 0.0) if lr is None else lr

@@ -3,9 +3,17 @@
 Observation: ``Box(0, 255, (11, H, W), uint8)``, channels as in :mod:`sumo_bev.channels`.
 Actions: ``Discrete(9)`` for control='full' (accel x steer, see :func:`sumo_bev.ego.action_table`),
 ``Discrete(3)`` for control='speed' (accel only; a pure-pursuit tracker steers along the route).
-Reward: the paper's terms (:class:`sumo_bev.config.RewardConfig`), each reported in
-``info['reward_terms']``; every event is in ``info['events']``.
-Collision, goal and off-road terminate; the time limit truncates; red lights only cost reward.
+One env step is one decision of ``decision_s`` seconds (default 0.5 s): the action is held
+for ``decision_s / sim.step_length`` SUMO steps. Events are checked and the ego's history is
+recorded every SUMO step; the step ends early at the first terminating event; the BEV is
+rendered once, at the end of the step.
+Reward: the paper's terms in physical units (:class:`sumo_bev.config.RewardConfig`: rates
+per second or metre, penalties per event), summed over the SUMO steps of the env step and
+reported per term in ``info['reward_terms']``; every event is in ``info['events']`` (red
+lights crossed anywhere inside the step are listed). Collision, goal and off-road terminate;
+the time limit truncates; red lights only cost reward.
+Signal programs start at a random point of their cycle, drawn from the episode seed
+(``sim.random_signal_offset``).
 
 ``reset(options={'vehicles': N, 'aggressive': p})`` changes the traffic for that episode
 (for curricula) without rebuilding the environment.
@@ -22,13 +30,16 @@ from .channels import CHANNELS, to_rgb
 from .config import ConfigError, EnvConfig, merge
 from .ego import EgoState, action_table, pure_pursuit, step_bicycle
 from .events import EventDetector
-from .geometry import front_from_centre
+from .geometry import front_from_centre, wrap_angle
 from .netmap import NetMap
 from .raster import BEVRenderer, Boxes
 from .scenario import Scenario, load
 from .traffic import BackgroundTraffic
 
 
+REWARD_TERMS = ("collision", "speed", "off_route", "steer", "lateral_accel", "red_light", "time", "off_road", "goal")
+SIGNAL_STREAM = 7
+"""Second entry of the seed sequence [episode_seed, SIGNAL_STREAM] that draws the signal offsets."""
 SELF_SEED_LIMIT = 2**30
 """Episode seeds the env draws itself lie in [0, 2**30); evaluation uses seeds from 2**30 up (disjoint)."""
 
@@ -65,11 +76,18 @@ class SumoBEVEnv(gym.Env):
         self.episode_length_s = c.sim.episode_length_s or ep.length_s
         self.warmup_s = ep.warmup_s if c.sim.warmup_s is None else c.sim.warmup_s
         self.max_steps = int(round(self.episode_length_s / self.dt))
+        """Episode limit in SUMO steps."""
+        self.action_repeat = c.action_repeat
+        self.decision_s = c.decision_s
+        self.max_decisions = -(-self.max_steps // self.action_repeat)
+        """Episode limit in env steps (decisions)."""
         self.history_steps = int(round(c.bev.history_s / self.dt))
         self._ages = list(range(self.history_steps, 0, -c.bev.history_stride)) if self.history_steps else []
         self._active = False
         self._ended = False
         self._init_seed = seed
+        self._sumo_drives = False
+        self.signal_offsets: dict[str, float] = {}
         self.episode_seed: int | None = None
         self.traffic_cfg = c.traffic
         self.base_traffic = c.traffic  # what reset() uses without options; see set_traffic()
@@ -94,6 +112,10 @@ class SumoBEVEnv(gym.Env):
         rng = np.random.default_rng(self.episode_seed)
         spec = self.scenario.spec
         self.bridge.start(self.episode_seed)
+        self._sumo_drives = False
+        if self.cfg.sim.random_signal_offset and self.nm.tls_ids:
+            # its own stream, so the other draws of an episode are the same with the offset on or off
+            self.signal_offsets = self.bridge.shift_signals(np.random.default_rng([self.episode_seed, SIGNAL_STREAM]))
         self.traffic = BackgroundTraffic(self.bridge.traci, self.nm, spec.traffic.entries, spec.traffic.exits, tc, rng)
         self.traffic.fill()
         self.bridge.step()
@@ -133,6 +155,7 @@ class SumoBEVEnv(gym.Env):
         self._hist_ego: deque = deque(maxlen=self.history_steps + 1)
         self._observe()
         self.steps = 0
+        self.decisions = 0
         self._active, self._ended = True, False
         self.episode_stats = {"red_lights": 0, "collisions": 0}
         obs = self._render_obs(self.renderer)
@@ -154,26 +177,73 @@ class SumoBEVEnv(gym.Env):
         e = self.cfg.ego
         self._hist_ego.append(Boxes(self.ego.pose[None], np.array([e.length_m]), np.array([e.width_m])))
 
+    def drive_by_sumo(self):
+        """Hand the ego to SUMO's driver model for the rest of this episode (the 'autopilot' reference driver).
+
+        SUMO then drives it along the env's route with its own car-following, junction and
+        lane-change models; step() ignores its action, reads the ego's pose back from SUMO
+        and judges events and reward with the env's own detector, as for any policy.
+        """
+        if not self._active:
+            raise RuntimeError("drive_by_sumo() needs a running episode: call reset() first")
+        self.bridge.hand_over_ego(max_speed=self.cfg.reward.target_speed)
+        self._sumo_drives = True
+
     def step(self, action):
         if not self._active:
             raise RuntimeError("step() called before reset()" if not self._ended else
                                "step() called after the episode ended: call reset()")
         a = _as_action(action, self.action_space.n)
         accel_cmd, steer_cmd = self.actions[a]
+        total = dict.fromkeys(REWARD_TERMS, 0.0)
+        red_tls: list[str] = []
+        for _ in range(self.action_repeat):
+            ev, terms, ego_removed = self._sim_step(float(accel_cmd), float(steer_cmd))
+            for k, v in terms.items():
+                total[k] += v
+            red_tls += ev.red_light_tls
+            terminated = ev.collision or ev.goal_reached or (ev.off_road and self.cfg.terminate_off_road)
+            truncated = (not terminated) and (self.steps >= self.max_steps or ego_removed)
+            if terminated or truncated:
+                break
+        ev.red_light_tls, ev.red_light = red_tls, bool(red_tls)
+        self.decisions += 1
+        reward = float(sum(total.values()))
+        if terminated or truncated:
+            self._active, self._ended = False, True
+        obs = self._render_obs(self.renderer)
+        info = self._info(ev, total)
+        info["ego_removed_by_sumo"] = ego_removed
+        return obs, reward, bool(terminated), bool(truncated), info
+
+    def _sim_step(self, accel_cmd: float, steer_cmd: float):
+        """One SUMO step: move the ego (own kinematics, or SUMO's when it drives), step SUMO, detect events.
+
+        Returns (events, reward terms of this step, whether SUMO dropped the ego).
+        """
         e = self.cfg.ego
-        if self.cfg.control == "speed":
-            steer_cmd = pure_pursuit(e, self.ego, self.route, self.events._seg)
         before = self.ego
-        after = step_bicycle(e, before, float(accel_cmd), float(steer_cmd), self.dt)
-        self.ego = after
-        tls_before = self.tls
         ego_removed = False
-        try:
-            self.bridge.place_ego(after.pose, after.speed, e.length_m)
-        except Exception:
-            ego_removed = True  # SUMO dropped the ego (e.g. removed it after a crash); Python state stays the truth
+        if not self._sumo_drives:
+            if self.cfg.control == "speed":
+                steer_cmd = pure_pursuit(e, before, self.route, self.events._seg)
+            after = step_bicycle(e, before, accel_cmd, steer_cmd, self.dt)
+            try:
+                self.bridge.place_ego(after.pose, after.speed, e.length_m)
+            except Exception:
+                ego_removed = True  # SUMO dropped the ego (e.g. removed it after a crash); Python state stays the truth
+        tls_before = self.tls
         self.traffic.top_up(self._ids)
         self.bridge.step()
+        if self._sumo_drives:
+            if self.bridge.ego_in_sim(self.bridge.vehicle_ids()):
+                pose, speed, accel = self.bridge.ego_state()
+                yaw_rate = float(wrap_angle(pose[2] - before.yaw)) / self.dt
+                after = EgoState(float(pose[0]), float(pose[1]), float(pose[2]), speed, steer=0.0, accel=accel,
+                                 lateral_accel=speed * yaw_rate)
+            else:
+                after, ego_removed = before, True
+        self.ego = after
         self._observe()
         if self.traffic.tc.monitor_red:
             self.traffic.monitor_red(self._ids, tls_before, self.bridge.time())
@@ -181,32 +251,24 @@ class SumoBEVEnv(gym.Env):
                                 front_from_centre(after.pose[:2], after.yaw, e.length_m), self.others, self.other_ids, tls_before)
         ego_removed = ego_removed or not self.bridge.ego_in_sim(self._ids)
         self.steps += 1
-        terms = self._reward_terms(after, ev)
-        reward = float(sum(terms.values()))
-        terminated = ev.collision or ev.goal_reached or (ev.off_road and self.cfg.terminate_off_road)
-        truncated = (not terminated) and (self.steps >= self.max_steps or ego_removed)
         self.episode_stats["red_lights"] += len(ev.red_light_tls)
         self.episode_stats["collisions"] += int(ev.collision)
-        if terminated or truncated:
-            self._active, self._ended = False, True
-        obs = self._render_obs(self.renderer)
-        info = self._info(ev, terms)
-        info["ego_removed_by_sumo"] = ego_removed
-        return obs, reward, bool(terminated), bool(truncated), info
+        return ev, self._reward_terms(after, ev), ego_removed
 
     def _reward_terms(self, s: EgoState, ev) -> dict:
-        w = self.cfg.reward
-        speed = w.speed_weight * min(s.speed, w.target_speed)
+        """Reward of one SUMO step: rates times the step's seconds, penalties per event (RewardConfig)."""
+        w, dt = self.cfg.reward, self.dt
+        speed = w.speed_weight * min(s.speed, w.target_speed) * dt
         if s.speed > w.target_speed:
-            speed += w.overspeed
+            speed += w.overspeed * dt
         return {
             "collision": w.collision if ev.collision else 0.0,
             "speed": speed,
-            "off_route": w.off_route if ev.off_route else 0.0,
-            "steer": w.steer * s.steer ** 2,
-            "lateral_accel": w.lateral_accel * abs(s.lateral_accel),
+            "off_route": w.off_route * dt if ev.off_route else 0.0,
+            "steer": w.steer * s.steer ** 2 * dt,
+            "lateral_accel": w.lateral_accel * abs(s.lateral_accel) * dt,
             "red_light": w.red_light * len(ev.red_light_tls),
-            "time": w.time,
+            "time": w.time * dt,
             "off_road": w.off_road if ev.off_road else 0.0,
             "goal": w.goal if ev.goal_reached else 0.0,
         }
@@ -218,6 +280,7 @@ class SumoBEVEnv(gym.Env):
             "reward_terms": dict(terms),
             "speed": s.speed, "steer": s.steer, "accel": s.accel, "lateral_accel": s.lateral_accel,
             "ego_pose": s.pose.copy(), "step": getattr(self, "steps", 0), "time_s": getattr(self, "steps", 0) * self.dt,
+            "decisions": getattr(self, "decisions", 0),
             "vehicles": len(self.other_ids), "episode_seed": self.episode_seed, "route_length": self.route.length,
             "goal_progress": self.events.goal_s,
             "episode_stats": dict(getattr(self, "episode_stats", {})),

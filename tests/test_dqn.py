@@ -19,7 +19,7 @@ from training.dqn import DQNConfig, Stage, train
 from training.latent_env import FrozenRepresentation, hazard
 from training.vae import write_untrained_checkpoint
 
-ENV = {"sim": {"warmup_s": 2.0, "lateral_resolution": 0.0}}
+ENV = {"sim": {"warmup_s": 2.0, "lateral_resolution": 0.0}, "decision_s": 0.1}  # trainer mechanics at 10 Hz (small, fast)
 
 
 @pytest.fixture(scope="module")

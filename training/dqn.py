@@ -79,30 +79,33 @@ class DQNConfig:
     hazard_scale: float | None = None
     """Hazard scale; None = 1/(H*W) (per-pixel mean of eq. 9), 1.0 = the paper's raw sum."""
     total_steps: int = 100_000
-    """Agent steps (env steps summed over the vector envs)."""
+    """Agent steps = decisions (env steps summed over the vector envs); at decision_s 0.5 s, 100 k is 50 k simulated seconds."""
     num_envs: int = 2
     """Parallel environments (one SUMO process each; 1 = in-process)."""
     seed: int = 0
     lr: float = 1e-4
     """Adam learning rate."""
-    gamma: float = 0.99
+    gamma: float = 0.97
+    """Discount per decision (env step, decision_s = 0.5 s by default): 0.97 is a horizon of about
+    33 decisions = 16 s. The paper's 0.99 at 10 Hz is 10 s."""
     hidden: list[int] = field(default_factory=lambda: [128, 64])
     """Hidden layers of the Q-network (paper: 128, 64)."""
-    double_dqn: bool = False
-    """Double DQN targets instead of the paper's standard DQN."""
+    double_dqn: bool = True
+    """Double DQN targets (False = the paper's standard DQN)."""
     buffer_size: int = 100_000
     batch_size: int = 64
     learning_starts: int = 2_000
     """Agent steps of random-policy data before learning."""
-    train_every: int = 4
-    """Vector steps between gradient updates (SB3's default train_freq=4; CleanRL uses 10)."""
+    train_every: int = 1
+    """Vector steps between gradient updates (1 = one update per num_envs agent steps; SB3's default is 4).
+    With 0.5 s decisions an agent step costs ~5 SUMO steps, so updates are cheap beside the simulation."""
     target_update: int = 1_000
     """tau: agent steps between target-network copies."""
     eps_start: float = 1.0
     eps_end: float = 0.05
     eps_fraction: float = 0.3
     """Share of total_steps over which epsilon decays linearly."""
-    curriculum: list[Stage] = field(default_factory=lambda: [Stage(0, 10_000), Stage(10, 20_000), Stage(50, 30_000), Stage(100, 0)])
+    curriculum: list[Stage] = field(default_factory=lambda: [Stage(0, 5_000), Stage(10, 15_000), Stage(50, 25_000), Stage(100, 0)])
     curriculum_mode: str = "steps"
     """'steps' or 'success' (see module docstring)."""
     success_threshold: float = 0.5
@@ -242,8 +245,8 @@ class CSVLog:
         self.f.close()
 
 
-EPISODE_COLUMNS = ["step", "episode", "env", "reward", "length", "success", "crash", "off_road", "red_lights", "stage",
-                   "vehicles", "epsilon"]
+EPISODE_COLUMNS = ["step", "episode", "env", "reward", "length", "length_s", "success", "crash", "off_road", "timeout",
+                   "red_lights", "stage", "vehicles", "epsilon"]
 TRAIN_COLUMNS = ["step", "td_loss", "q_mean", "epsilon", "stage", "vehicles", "steps_per_s", "episodes"]
 
 
@@ -337,6 +340,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     n = cfg.num_envs
     prev_done = np.zeros(n, bool)
     ep_reward, ep_len = np.zeros(n), np.zeros(n, int)
+    prev_time, sim_s = np.zeros(n), 0.0  # simulated seconds driven in this process (throughput)
     last = {"td_loss": float("nan"), "q_mean": float("nan")}
     t0, step0 = time.time(), step
     bar = None
@@ -359,6 +363,9 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
             if valid.any():
                 buffer.add(obs[valid], actions[valid], reward[valid], next_obs[valid], term[valid])
             done = (term | trunc) & valid
+            t_now = np.asarray(info.get("time_s", np.zeros(n)), dtype=np.float64)
+            sim_s += float(np.sum((t_now - prev_time)[valid]))
+            prev_time = np.where(valid, t_now, 0.0)
             ep_reward[valid] += reward[valid]
             ep_len[valid] += 1
             step += int(valid.sum())
@@ -368,8 +375,9 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                 stats = info.get("episode_stats", {})
                 success = bool(ev.get("goal_reached", np.zeros(n, bool))[i])
                 row = {"step": step, "episode": episodes, "env": int(i), "reward": round(float(ep_reward[i]), 3),
-                       "length": int(ep_len[i]), "success": int(success), "crash": int(bool(ev.get("collision", np.zeros(n))[i])),
-                       "off_road": int(bool(ev.get("off_road", np.zeros(n))[i])),
+                       "length": int(ep_len[i]), "length_s": round(float(info["time_s"][i]), 2), "success": int(success),
+                       "crash": int(bool(ev.get("collision", np.zeros(n))[i])),
+                       "off_road": int(bool(ev.get("off_road", np.zeros(n))[i])), "timeout": int(bool(trunc[i] and not term[i])),
                        "red_lights": int(stats.get("red_lights", np.zeros(n, int))[i]), "stage": curriculum.stage,
                        "vehicles": curriculum.vehicles, "epsilon": round(eps, 4)}
                 ep_log.write(row)
@@ -426,7 +434,8 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     times["env"] = times["env_and_encode"] - rep.seconds
     times["total"] = time.time() - t0
     summary = {"steps": step, "episodes": episodes, "updates": updates, "stage": curriculum.stage,
-               "steps_per_s": (step - step0) / max(time.time() - t0, 1e-9), "out": str(out), "time_s": times}
+               "steps_per_s": (step - step0) / max(time.time() - t0, 1e-9),
+               "sim_s_per_s": sim_s / max(time.time() - t0, 1e-9), "out": str(out), "time_s": times}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
 
