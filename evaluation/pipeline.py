@@ -55,22 +55,26 @@ class Profile:
     """Recorded evaluation episodes per method (GIFs)."""
     workers: int = 2
     """Parallel processes for the dataset and the evaluation."""
+    references: list[str] = field(default_factory=lambda: ["rule", "autopilot", "always_brake"])
+    """Reference rows of every table (privileged drivers = ceiling, always_brake = floor)."""
+    rl_config: str = ""
+    """DQNConfig YAML the agents start from (before the fields the profile sets), e.g. training/configs/cpu_speed.yaml."""
 
 
 PROFILES = {
     "demo": Profile(
         name="demo", frames=3000, vae_profile="cpu", vae_max_steps=400, heads=[["rec", "plan", "pred"]],
-        methods=["ours"], scenarios=["intersection5"], seeds=[0], rl_steps=6000,
-        curriculum=[{"vehicles": 0, "steps": 1500}, {"vehicles": 10, "steps": 1500}, {"vehicles": 50, "steps": 1500},
+        methods=["ours"], scenarios=["intersection5"], seeds=[0], rl_steps=2000,
+        curriculum=[{"vehicles": 0, "steps": 500}, {"vehicles": 10, "steps": 500}, {"vehicles": 50, "steps": 500},
                     {"vehicles": 100, "steps": 0}],
-        eval_runs=1, eval_episodes=10, generalise=False, record=1),
+        eval_vehicles=[10, 100], eval_runs=1, eval_episodes=5, generalise=False, record=1, references=["rule"]),
     "cpu": Profile(
         name="cpu", frames=20000, vae_profile="cpu", vae_max_steps=0,
         heads=[["rec"], ["rec", "plan"], ["rec", "pred"], ["rec", "plan", "pred"]],
         methods=["dqn_rec", "dqn_rec_plan", "dqn_rec_pred", "dqn_rec_plan_pred", "ours"],
-        scenarios=["roundabout", "intersection5"], seeds=[0, 1, 2], rl_steps=60_000,
-        curriculum=[{"vehicles": 0, "steps": 10_000}, {"vehicles": 10, "steps": 15_000}, {"vehicles": 50, "steps": 15_000},
-                    {"vehicles": 100, "steps": 0}]),
+        scenarios=["roundabout", "intersection5"], seeds=[0, 1, 2], rl_steps=30_000,
+        curriculum=[{"vehicles": 0, "steps": 1_500}, {"vehicles": 10, "steps": 4_500}, {"vehicles": 50, "steps": 9_000},
+                    {"vehicles": 100, "steps": 0}], num_envs=1, rl_config="training/configs/cpu_speed.yaml"),
     "paper": Profile(
         name="paper", frames=200_000, vae_profile="paper", vae_max_steps=0,
         heads=[["rec"], ["rec", "plan"], ["rec", "pred"], ["rec", "plan", "pred"]],
@@ -88,7 +92,7 @@ def _say(msg: str):
 def run(profile: Profile, root, device: str = "auto") -> dict:
     """Run (or resume) every stage of `profile` under `root`; returns where each output is."""
     from sumo_bev.dataset import DatasetConfig, build
-    from training.dqn import METHODS, DQNConfig, Stage, heads_name, train as train_dqn
+    from training.dqn import METHODS, heads_name, make_config as dqn_config, train as train_dqn
     from training.vae import make_config as vae_config, train as train_vae
 
     root = Path(root)
@@ -129,10 +133,10 @@ def run(profile: Profile, root, device: str = "auto") -> dict:
         for method in profile.methods:
             for seed in profile.seeds:
                 out = rl_root / scenario / method / f"seed{seed}"
-                cfg = DQNConfig(scenario=scenario, method=method, vae_dir=str(vae_dir), control=profile.control,
-                                total_steps=profile.rl_steps, num_envs=profile.num_envs, seed=seed,
-                                aggressive=profile.aggressive.get(scenario, 0.2), device=device,
-                                curriculum=[Stage(**s) for s in profile.curriculum])
+                cfg = dqn_config(profile.rl_config or None, scenario=scenario, method=method, vae_dir=str(vae_dir),
+                                 control=profile.control, total_steps=profile.rl_steps, num_envs=profile.num_envs,
+                                 seed=seed, aggressive=profile.aggressive.get(scenario, 0.2), device=device,
+                                 curriculum=[dict(s) for s in profile.curriculum])
                 summary = train_dqn(cfg, out)
                 _say(f"dqn {scenario}/{method}/seed{seed}: {summary['steps']} steps, {summary['episodes']} episodes, "
                      f"{summary['steps_per_s']:.0f} steps/s")
@@ -149,7 +153,7 @@ def run(profile: Profile, root, device: str = "auto") -> dict:
     eval_root = root / "eval"
     outputs["tables"] = {}
     for scenario, pols in policies.items():
-        res = evaluate(pols, eval_root / scenario, scenario=scenario, vehicles=profile.eval_vehicles,
+        res = evaluate(pols + [r for r in profile.references if r not in pols], eval_root / scenario, scenario=scenario, vehicles=profile.eval_vehicles,
                        runs=profile.eval_runs, episodes=profile.eval_episodes,
                        aggressive=profile.aggressive.get(scenario, 0.2), control=profile.control, device=device,
                        record=profile.record, workers=profile.workers if profile.record == 0 else 1)
@@ -158,7 +162,7 @@ def run(profile: Profile, root, device: str = "auto") -> dict:
             outputs.setdefault("recordings", []).extend(res["gifs"])
         _say(f"evaluation {scenario}: {eval_root / scenario / 'tables.md'}")
     if profile.generalise and "intersection5" in policies:
-        generalise(policies["intersection5"], eval_root / "generalise", scenario="intersection4",
+        generalise(policies["intersection5"] + list(profile.references), eval_root / "generalise", scenario="intersection4",
                    vehicles=profile.eval_vehicles, runs=profile.eval_runs, episodes=profile.eval_episodes,
                    aggressive=profile.aggressive.get("intersection4", 0.5), control=profile.control, device=device,
                    workers=profile.workers)

@@ -176,7 +176,7 @@ def measure_env(scenario: str, vehicles: int, steps: int, n_blocks: int, seed: i
     step for step; control 'full' (sublane model on, as in measure_raw's default).
     """
     from . import make
-    from .demo import ScriptedDriver
+    from .drivers import RuleDriver
 
     env = make(scenario, vehicles=vehicles, seed=seed, decision_s=0.1)
     timer = PartTimer()
@@ -199,14 +199,13 @@ def measure_env(scenario: str, vehicles: int, steps: int, n_blocks: int, seed: i
             timer.wrap(env.events, "detect", "events")  # new objects every episode
             timer.wrap(env.traffic, "top_up", "top_up")
             if driver is None:
-                driver = ScriptedDriver(env)
-            else:
-                driver.reset()
+                driver = RuleDriver()
+            driver.attach(env)
             resets += 1
             return info
 
         def act(info):
-            return driver.act(info)[0] if policy == "scripted" else coast
+            return driver.act(env) if policy == "scripted" else coast
 
         info = reset()
         done = False

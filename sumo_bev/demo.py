@@ -1,4 +1,4 @@
-"""Record one short episode with a simple scripted driver.
+"""Record one short episode driven by the privileged rule driver (sumo_bev.drivers.RuleDriver).
 
     python -m sumo_bev.demo --scenario intersection5 --vehicles 100 --out runs/demo
 
@@ -10,11 +10,10 @@ Writes under ``--out``:
 - ``episode.csv``  per step: action, reward, every reward term, speed, pose and events;
 - ``config.yaml``  the environment's resolved configuration.
 
-The driver (:class:`ScriptedDriver`) is deliberately simple: it wants ~9 m/s, keeps a
-stopping distance to the nearest vehicle on its route ahead, and stops at the stop line
-ahead when the ego's link there is red, or yellow while it can still stop. With
-``--control full`` it also steers, by snapping a pure-pursuit command to the nearest
-discrete steering level.
+The driver reads the simulation (vehicles, signals, the route): it accelerates up to
+9.5 m/s while it could still stop for the vehicle ahead, for crossing traffic and for a red
+or yellow stop line, else coasts or brakes; each frame shows why. With ``--control full``
+it also steers, by snapping a pure-pursuit command to the nearest discrete steering level.
 """
 from __future__ import annotations
 
@@ -29,182 +28,7 @@ import numpy as np
 
 from .atomic import replacing
 from .channels import CHANNELS, to_rgb
-
-# ------------------------------------------------------------------------------------
-# The scripted driver
-# ------------------------------------------------------------------------------------
-
-
-class ScriptedDriver:
-    """Speed keeping, car following and signal stopping along the ego's route.
-
-    Uses only what the environment exposes each step: ``env.others`` / ``env.other_ids``
-    (vehicles now), ``info['ego_pose']`` / ``info['speed']``, ``env.tls`` (signal
-    states), and, set at reset, ``env.route`` / ``env.events`` / ``env.nm``.
-    """
-
-    def __init__(self, env, cruise_speed: float = 9.0, comfort_decel: float = 2.0, min_gap_m: float = 3.0,
-                 headway_s: float = 0.8, lookahead_m: float = 60.0):
-        self.env = env
-        self.cruise = float(cruise_speed)
-        self.decel = float(comfort_decel)
-        self.min_gap = float(min_gap_m)
-        self.headway = float(headway_s)
-        self.lookahead = float(lookahead_m)
-        e = env.cfg.ego
-        acc = np.asarray(e.accel_levels, dtype=np.float64)
-        self.i_brake, self.i_coast, self.i_accel = int(np.argmin(acc)), int(np.argmin(np.abs(acc))), int(np.argmax(acc))
-        self.steer_levels = np.asarray(e.steer_levels, dtype=np.float64)
-        self.max_brake = e.max_brake * max(0.0, -float(acc.min()))  # m/s^2 at the strongest brake action
-        self.reset()
-
-    def reset(self):
-        """Call after env.reset(): finds the signal stop lines on the new route."""
-        env = self.env
-        nm, route = env.nm, env.route
-        self._prev: dict[str, np.ndarray] = {}
-        self.stops = []  # (arc length along the route, stop index)
-        route_edges = set(env.route_edges)
-        for i, edge in enumerate(nm.stop_edge):
-            if edge not in route_edges:
-                continue
-            mid = 0.5 * (nm.stop_a[i] + nm.stop_b[i])
-            d, s, _ = route.project(mid)
-            if d < 1.0:  # the route runs through this stop line (the lane it uses)
-                self.stops.append((s, i))
-        self.stops.sort()
-
-    # -- helpers --------------------------------------------------------------------
-    def _signal_says_stop(self, stop_index: int) -> tuple[bool, str]:
-        """(must stop, 'red'|'yellow'|'green'|'none') for the ego's links at a stop line."""
-        env, nm = self.env, self.env.nm
-        links = nm.links_toward(stop_index, env.events.next_edge(nm.stop_edge[stop_index]))
-        chars = []
-        for ln in links:
-            state = env.tls.get(ln.tls, "")
-            if ln.index < len(state):
-                chars.append(state[ln.index])
-        if not chars:
-            return False, "none"
-        if any(c in "Gg" for c in chars):
-            return False, "green"
-        if all(c in "rR" for c in chars):
-            return True, "red"
-        return True, "yellow"
-
-    def _leader(self, ego_xy, ego_s: float):
-        """(gap in metres bumper to bumper, leader speed) of the nearest vehicle on the route ahead, or None."""
-        env = self.env
-        boxes, ids = env.others, env.other_ids
-        # speeds of the others from their displacement since the previous step (ids match across steps)
-        prev, cur = self._prev, {}
-        if len(boxes) == 0:
-            self._prev = cur
-            return None
-        P = boxes.poses
-        near = np.nonzero((P[:, 0] - ego_xy[0]) ** 2 + (P[:, 1] - ego_xy[1]) ** 2 < self.lookahead ** 2)[0]
-        for k in near:
-            cur[ids[k]] = P[k, :2]
-        self._prev = cur
-        if len(near) == 0:
-            return None
-        route = env.route
-        a, v, L = route.seg_start, route.seg_vec, route.seg_len
-        p = P[near, :2]
-        t = np.einsum("nmk,mk->nm", p[:, None, :] - a[None], v) / (L ** 2)
-        t = np.clip(t, 0.0, 1.0)
-        closest = a[None] + t[..., None] * v[None]
-        d2 = np.sum((closest - p[:, None, :]) ** 2, axis=-1)
-        j = np.argmin(d2, axis=1)
-        d = np.sqrt(d2[np.arange(len(near)), j])
-        s = route.cum[j] + t[np.arange(len(near)), j] * L[j]
-        e = env.cfg.ego
-        corridor = 0.5 * e.width_m + 0.5 * boxes.width[near] + 0.3
-        ahead = (d < corridor) & (s > ego_s)
-        if not np.any(ahead):
-            return None
-        gaps = s - ego_s - 0.5 * (e.length_m + boxes.length[near])
-        gaps[~ahead] = np.inf
-        k = int(np.argmin(gaps))
-        vid = ids[near[k]]
-        speed = 0.0
-        if vid in prev:
-            speed = float(np.linalg.norm(cur[vid] - prev[vid])) / env.dt
-        return float(gaps[k]), speed
-
-    def _blocked(self, info, v: float) -> bool:
-        """Whether a vehicle overlaps the box just in front of the ego (a few metres, growing with speed)."""
-        boxes = self.env.others
-        if len(boxes) == 0:
-            return False
-        e = self.env.cfg.ego
-        x, y, yaw = (float(q) for q in info["ego_pose"])
-        dx, dy = boxes.poses[:, 0] - x, boxes.poses[:, 1] - y
-        c, s = math.cos(yaw), math.sin(yaw)
-        fwd, left = dx * c + dy * s, -dx * s + dy * c
-        reach = 0.5 * e.length_m + 0.5 * boxes.length + 1.5 + 0.5 * v
-        return bool(np.any((fwd > 0) & (fwd < reach) & (np.abs(left) < 0.5 * (e.width_m + boxes.width) + 0.4)))
-
-    def _steer_index(self, info) -> int:
-        from .ego import EgoState, pure_pursuit
-
-        x, y, yaw = (float(v) for v in info["ego_pose"])
-        cmd = pure_pursuit(self.env.cfg.ego, EgoState(x, y, yaw, float(info["speed"])), self.env.route)
-        return int(np.argmin(np.abs(self.steer_levels - cmd)))
-
-    # -- policy ---------------------------------------------------------------------
-    def act(self, info) -> tuple[int, str]:
-        """(action index, reason) for the observation that came with `info`."""
-        env = self.env
-        ego_xy = np.asarray(info["ego_pose"][:2], dtype=np.float64)
-        v = float(info["speed"])
-        _, ego_s, _ = env.route.project(ego_xy)
-        front_s = ego_s + 0.5 * env.cfg.ego.length_m
-        v_des, reason = self.cruise, "cruise"
-        # signal ahead
-        for s_stop, i in self.stops:
-            ds = s_stop - front_s
-            if ds < -0.5:
-                continue  # already past this one
-            if ds > self.lookahead:
-                break
-            stop, colour = self._signal_says_stop(i)
-            can_stop = v * v / (2.0 * self.max_brake) < ds - 0.5
-            if stop and (colour == "red" or can_stop):
-                v_sig = math.sqrt(2.0 * self.decel * max(0.0, ds - 1.0))
-                if v_sig < v_des:
-                    v_des, reason = v_sig, colour
-            break  # only the first stop line ahead matters
-        # vehicle ahead
-        lead = self._leader(ego_xy, ego_s)
-        if lead is not None:
-            gap, v_lead = lead
-            room = gap - self.min_gap - self.headway * v
-            v_car = math.sqrt(max(0.0, v_lead * v_lead + 2.0 * self.decel * room)) if room > 0 else 0.0
-            if gap < self.min_gap:
-                v_car = 0.0
-            if v_car < v_des:
-                v_des, reason = v_car, "follow"
-        # anything right in front of the bumper, on the route or not (merging, crossing)
-        if self._blocked(info, v):
-            v_des, reason = 0.0, "blocked"
-        if v > v_des + 0.15:
-            a = self.i_brake
-        elif v < v_des - 0.45:
-            a = self.i_accel
-        else:
-            a = self.i_coast
-        if env.cfg.control == "full":
-            a = a * len(self.steer_levels) + self._steer_index(info)
-        return a, reason
-
-
-# ------------------------------------------------------------------------------------
-# Pictures
-# ------------------------------------------------------------------------------------
-
-_GRID_COLS = 4
-
+from .drivers import RuleDriver
 
 def _label(img: np.ndarray, text: str, org, scale: float = 0.42, colour=(255, 255, 255)):
     import cv2
@@ -296,7 +120,7 @@ def parse_args(argv=None):
     p.add_argument("--scenario", default="intersection5", help="shipped scenario name or path to a scenario YAML")
     p.add_argument("--vehicles", type=int, default=100, help="background vehicles kept in the network")
     p.add_argument("--out", default="runs/demo", help="output folder")
-    p.add_argument("--steps", type=int, default=200, help="steps to record after the warm-up (0.1 s each)")
+    p.add_argument("--steps", type=int, default=200, help="env steps (decisions, 0.5 s each by default) to record after the warm-up")
     p.add_argument("--seed", type=int, default=0, help="episode seed")
     p.add_argument("--control", choices=("full", "speed"), default="speed",
                    help="'speed': the driver picks accelerations and the env's tracker steers; "
@@ -329,7 +153,8 @@ def main(argv=None) -> int:
         print(f"[demo] {env.scenario.name}: {args.vehicles} vehicles, control={args.control}, seed={args.seed}; "
               f"warming up {env.warmup_s:.0f} s of traffic ...", file=sys.stderr, flush=True)
         obs, info = env.reset(seed=args.seed)
-        driver = ScriptedDriver(env)
+        driver = RuleDriver()
+        driver.attach(env)
         observations, rows = [], []
         n_frames = 0
         gif = out / "episode.gif"
@@ -340,7 +165,8 @@ def main(argv=None) -> int:
         # frames are quantised to 8-bit palettes as they are made (the writer keeps them until it closes)
         with replacing(gif) as gif_tmp, iio.imopen(gif_tmp, "w", extension=".gif") as writer:
             for _ in bar:
-                action, reason = driver.act(info)
+                action = driver.act(env)
+                reason = driver.reason
                 obs, reward, terminated, truncated, info = env.step(action)
                 total += reward
                 terms = info["reward_terms"]
@@ -364,7 +190,7 @@ def main(argv=None) -> int:
                          f"step {info['step']:4d}  t={info['time_s']:5.1f} s  v={info['speed']:4.1f} m/s  driver: {reason}",
                          f"reward {reward:+7.2f}  return {total:+8.1f}  red lights {info['episode_stats']['red_lights']}"]
                 writer.write(compose_frame(obs, env.render(), lines, args.scale), is_batch=False,
-                             duration=int(round(1000 * env.dt)), loop=0, bits=8)
+                             duration=int(round(1000 * env.decision_s)), loop=0, bits=8)
                 n_frames += 1
                 bar.set_postfix(v=f"{info['speed']:.1f}", R=f"{total:.0f}", drv=reason, refresh=False)
                 if terminated or truncated:

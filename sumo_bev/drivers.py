@@ -72,6 +72,8 @@ class RuleDriver:
     def __init__(self, cfg: RuleConfig | None = None):
         self.cfg = cfg or RuleConfig()
         self.env = None
+        self.reason = ""
+        """Why the last action was chosen: 'accelerate', 'cruise', 'coast', or the obstacle it keeps a stopping distance to."""
 
     def attach(self, env):
         """Start of an episode: remember the env and the stop lines on its route (arc length, stop index)."""
@@ -97,7 +99,8 @@ class RuleDriver:
 
     # ---- obstacles ------------------------------------------------------------------
     def obstacles(self):
-        """(gap to the obstacle's rear in metres from the ego's front bumper, obstacle speed along the route) pairs."""
+        """(gap to the obstacle's rear in metres from the ego's front bumper, obstacle speed along the route m/s,
+        kind) of everything the ego must be able to stop for."""
         env, c = self.env, self.cfg
         ego, route = env.ego, env.route
         half_l = 0.5 * env.cfg.ego.length_m
@@ -114,7 +117,7 @@ class RuleDriver:
                 gap = s_stop - s_front
                 yellow = any(ch in "yYu" for ch in chars)
                 if not (yellow and ego.speed ** 2 / (2 * self.brake) > gap):  # on yellow, go if it can't stop
-                    out.append((gap, 0.0))
+                    out.append((gap, 0.0, "yellow light" if yellow else "red light"))
             break
         boxes, ids = env.others, env.other_ids
         if not len(boxes):
@@ -132,7 +135,7 @@ class RuleDriver:
         for k in np.nonzero(in_corr & (s > s_e))[0]:
             _, head = route.point_at(s[k])
             v_along = max(0.0, speed[k] * np.cos(yaw[k] - head))
-            out.append((s[k] - s_front - 0.5 * boxes.length[near[k]], v_along))
+            out.append((s[k] - s_front - 0.5 * boxes.length[near[k]], v_along, "vehicle ahead"))
         # crossing conflicts: vehicles outside the corridor now (not followers) whose path enters it ahead.
         # The ego yields before the junction; once inside one (or unable to stop before it) it clears it.
         entry = next((s_j for s_j in self.entries if s_j >= s_front - 0.5), None)
@@ -160,7 +163,7 @@ class RuleDriver:
                 t_clear = (boxes.length[near[cand[j]]] + 2 * c.corridor_m) / max(speed[cand[j]], 1.0) + 1.0
                 if t_o - c.conflict_window_s < t_e < t_o + t_clear:  # both near the point at the same time
                     before_junction = gap_entry is not None and s_c >= entry - 1.0
-                    out.append((gap_entry if before_junction else s_c - s_front - 2.0, 0.0))
+                    out.append((gap_entry if before_junction else s_c - s_front - 2.0, 0.0, "crossing traffic"))
         return out
 
     # ---- decision -------------------------------------------------------------------
@@ -171,22 +174,26 @@ class RuleDriver:
         obstacles = self.obstacles()
         b = self.brake
 
-        def safe(a: float) -> bool:
+        def binding(a: float):
+            """The first obstacle the ego could no longer stop for after holding acceleration `a`, else None."""
             v1 = min(max(v + a * dt, 0.0), env.cfg.ego.max_speed)
             travel = 0.5 * (v + v1) * dt
-            for gap, vo in obstacles:
+            for gap, vo, kind in obstacles:
                 if gap - travel - c.min_gap_m < (v1 * v1 - vo * vo) / (2 * b):
-                    return False
-            return True
+                    return kind
+            return None
 
         order = np.argsort(-self.acc_of)  # strongest throttle first
-        choice = None
+        choice, self.reason = None, "accelerate"
         for k in order:
             a = self.acc_of[k]
             if a > 0 and v >= c.cruise_speed:
                 continue
-            if a <= -b + 1e-9 or safe(a):
+            kind = binding(a)
+            if kind is None or a <= -b + 1e-9:
                 choice = int(k)
+                if a <= 0:
+                    self.reason = kind or binding(float(self.acc_of.max())) or ("cruise" if v >= c.cruise_speed else "coast")
                 break
         accel_cmd = self.accel[choice]
         if env.cfg.control != "full":

@@ -7,7 +7,7 @@ import pytest
 from sumo_bev.config import ConfigError, EnvConfig, RewardConfig, from_dict, merge
 from sumo_bev.env import REWARD_TERMS
 
-from .conftest import S_ACCEL, S_BRAKE, ahead_of_ego, park_vehicle
+from conftest import S_ACCEL, ahead_of_ego, park_vehicle
 
 pytestmark = pytest.mark.usefixtures("one_simulation")
 

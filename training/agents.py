@@ -19,6 +19,8 @@ from torch import nn
 class Agent(Protocol):
     n_actions: int
 
+    def observe(self, states: np.ndarray) -> None: ...
+
     def act(self, states: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray: ...
 
     def update(self, batch: dict) -> dict: ...
@@ -31,9 +33,17 @@ class Agent(Protocol):
 
 
 class QNetwork(nn.Module):
-    """MLP state -> Q-values; the paper's 21-128-64-9."""
+    """MLP state -> Q-values; the paper's 21-128-64-9, behind a per-feature input standardisation.
 
-    def __init__(self, state_dim: int, n_actions: int, hidden=(128, 64)):
+    The standardisation (``norm_mean``, ``norm_var``: buffers, saved with the weights) is
+    identity until :meth:`observe` has seen states; the trainer feeds it every new state
+    (running mean and variance). Without it the hazard h, whose spread across frames is
+    ~0.005 against ~0.5 for the latent means, is invisible to the network.
+    """
+
+    NORM_KEYS = ("norm_mean", "norm_var", "norm_count")
+
+    def __init__(self, state_dim: int, n_actions: int, hidden=(128, 64), clip: float = 10.0):
         super().__init__()
         layers, d = [], state_dim
         for h in hidden:
@@ -41,9 +51,44 @@ class QNetwork(nn.Module):
             d = h
         layers.append(nn.Linear(d, n_actions))
         self.net = nn.Sequential(*layers)
+        self.clip = clip
+        self.register_buffer("norm_mean", torch.zeros(state_dim))
+        self.register_buffer("norm_var", torch.ones(state_dim))
+        self.register_buffer("norm_count", torch.zeros((), dtype=torch.float64))
 
     def forward(self, x):
-        return self.net(x)
+        z = (x - self.norm_mean) * torch.rsqrt(self.norm_var + 1e-8)
+        return self.net(z.clamp(-self.clip, self.clip))
+
+    @torch.no_grad()
+    def observe(self, states: torch.Tensor):
+        """Fold a batch of states (B, state_dim) into the running mean/variance (parallel Welford update)."""
+        x = states.to(self.norm_mean.dtype)
+        n_b = x.shape[0]
+        if n_b == 0:
+            return
+        n_a = float(self.norm_count)
+        mean_b, var_b = x.mean(0), x.var(0, unbiased=False)
+        if n_a == 0:
+            self.norm_mean.copy_(mean_b)
+            self.norm_var.copy_(var_b if n_b > 1 else torch.ones_like(var_b))
+        else:
+            n = n_a + n_b
+            delta = mean_b - self.norm_mean
+            self.norm_mean.add_(delta * (n_b / n))
+            m2 = self.norm_var * n_a + var_b * n_b + delta * delta * (n_a * n_b / n)
+            self.norm_var.copy_(m2 / n)
+        self.norm_count.add_(n_b)
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        """Policies saved before the standardisation existed load as identity standardisation."""
+        sd = dict(state_dict)
+        if not any(k in sd for k in self.NORM_KEYS):
+            sd.update({k: v for k, v in self.state_dict().items() if k in self.NORM_KEYS})
+            sd["norm_mean"] = torch.zeros_like(self.norm_mean)
+            sd["norm_var"] = torch.ones_like(self.norm_var)
+            sd["norm_count"] = torch.zeros_like(self.norm_count)
+        return super().load_state_dict(sd, strict=strict, assign=assign)
 
 
 class DQNAgent:
@@ -61,6 +106,10 @@ class DQNAgent:
     def greedy(self, states: np.ndarray) -> np.ndarray:
         q = self.q(torch.as_tensor(states, dtype=torch.float32, device=self.device))
         return q.argmax(dim=1).cpu().numpy()
+
+    def observe(self, states: np.ndarray) -> None:
+        """New states from the environments: update the Q-network's input standardisation."""
+        self.q.observe(torch.as_tensor(np.asarray(states), dtype=torch.float32, device=self.device))
 
     def act(self, states: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
         """epsilon-greedy actions for a batch of states (B, state_dim)."""
@@ -95,7 +144,7 @@ class DQNAgent:
         return {"td_loss": float(loss.detach()), "q_mean": float(q.detach().mean())}
 
     def sync_target(self) -> None:
-        self.target.load_state_dict(self.q.state_dict())
+        self.target.load_state_dict(self.q.state_dict())  # weights and input standardisation
 
     def state_dict(self) -> dict:
         return {"q": self.q.state_dict(), "target": self.target.state_dict(), "opt": self.opt.state_dict()}

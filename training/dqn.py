@@ -362,6 +362,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
             valid = ~prev_done  # NEXT_STEP autoreset: the step after an ending only resets that env
             if valid.any():
                 buffer.add(obs[valid], actions[valid], reward[valid], next_obs[valid], term[valid])
+                agent.observe(next_obs[valid])  # input standardisation of the Q-network
             done = (term | trunc) & valid
             t_now = np.asarray(info.get("time_s", np.zeros(n)), dtype=np.float64)
             sim_s += float(np.sum((t_now - prev_time)[valid]))
