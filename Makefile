@@ -59,9 +59,15 @@ nets:
 test: $(STAMP)
 	$(PY) -m pytest -q tests
 
+SHIPPED = models/intersection5/ours/seed0/policy.pt
+
 demo: $(STAMP)
 	$(PY) -m sumo_bev.demo --scenario $(SCENARIO) --vehicles $(VEHICLES) --out runs/demo
 	$(PY) -m evaluation.pipeline --profile demo --root runs/demo/pipeline --device $(DEVICE)
+	@if [ -f $(SHIPPED) ]; then \
+	  $(PY) -m evaluation.evaluate --policy $(SHIPPED) --references none --scenario intersection5 --vehicles 100 \
+	    --aggressive 0.5 --runs 1 --episodes 2 --record 2 --no-progress --out runs/demo/shipped_agent > /dev/null && \
+	  echo "shipped agent (models/): runs/demo/shipped_agent/gifs/ and tables.md"; fi
 
 demo-env: $(STAMP)
 	$(PY) -m sumo_bev.demo --scenario $(SCENARIO) --vehicles $(VEHICLES) --out runs/demo

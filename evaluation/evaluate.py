@@ -81,7 +81,7 @@ METRIC_NAMES = [m[0] for m in METRICS]
 SUMMARY_COLUMNS = ["scenario", "method", "vehicles", "runs", "episodes_per_run"] + \
     [f"{m}_{s}" for m in METRIC_NAMES for s in ("mean", "std")]
 # settings that must not change when an OUT directory is resumed
-PROTOCOL_KEYS = ("scenario", "episodes", "aggressive", "control", "env", "seeds")
+PROTOCOL_KEYS = ("scenario", "episodes", "aggressive", "control", "env", "seeds", "seeds_as_runs")
 
 
 # --------------------------------------------------------------------------------------
@@ -185,8 +185,13 @@ def _inherited_env(described: list[dict]) -> dict:
     return {k: v for k, (_, v) in found.items()}
 
 
-def preflight(entries: list[dict], control: str | None, env_overrides: dict, device: str = "cpu"):
-    """Load every policy once (fails early, before any SUMO run); returns (policies, descriptions, control, env)."""
+def preflight(entries: list[dict], control: str | None, env_overrides: dict, device: str = "cpu",
+              seeds_as_runs: bool = False):
+    """Load every policy once (fails early, before any SUMO run); returns (policies, descriptions, control, env).
+
+    seeds_as_runs: policies with the same label (e.g. the seeds of one method) share one table row;
+    the i-th of them drives run i (see :func:`evaluate`).
+    """
     from evaluation.policies import is_scripted, load_policy, read_policy_file
 
     learned = [e for e in entries if not is_scripted(e["spec"])]
@@ -219,21 +224,27 @@ def preflight(entries: list[dict], control: str | None, env_overrides: dict, dev
             raise ValueError(f"{e['spec']}: its encoder takes {tuple(rep.input_shape)} observations but the evaluation "
                              f"renders {want}: set --set bev.height=.. --set bev.width=.. (and the extents) as in training")
         pols.append(p)
-    # unique labels: two seeds of one method get their run directory's name appended
     labels = [p.label for p in pols]
-    for i, p in enumerate(pols):
-        if entries[i]["label"] is None and labels.count(p.label) > 1:
-            p.label = f"{p.method}_{Path(entries[i]['spec']).parent.name}"
-    labels = [p.label for p in pols]
-    dup = sorted({x for x in labels if labels.count(x) > 1})
-    if dup:
-        raise ValueError(f"several policies are labelled {dup}: give each a --label")
+    if not seeds_as_runs:
+        # unique labels: two seeds of one method get their run directory's name appended
+        for i, p in enumerate(pols):
+            if entries[i]["label"] is None and labels.count(p.label) > 1:
+                p.label = f"{p.method}_{Path(entries[i]['spec']).parent.name}"
+        labels = [p.label for p in pols]
+        dup = sorted({x for x in labels if labels.count(x) > 1})
+        if dup:
+            raise ValueError(f"several policies are labelled {dup}: give each a --label")
     descs = []
+    seen: dict[str, int] = {}
     for e, p in zip(entries, pols):
+        e["label"] = p.label
+        e["member"] = seen.get(p.label, 0)  # index among the policies of this label (seeds_as_runs: its run)
+        seen[p.label] = e["member"] + 1
+        e["key"] = f"{p.label}#{e['member']}"
         d = p.describe()
         d["encoder_override"] = e["encoder"]
+        d["member"] = e["member"]
         descs.append(d)
-        e["label"] = p.label
     return pols, descs, control, env
 
 
@@ -258,11 +269,12 @@ class UnitRunner:
     def get_policy(self, entry: dict, control: str, device: str):
         from evaluation.policies import load_policy
 
-        p = self.policies.get(entry["label"])
+        key = entry.get("key", entry["label"])
+        p = self.policies.get(key)
         if p is None:
             p = load_policy(entry["spec"], control=control, label=entry["label"], encoder=entry["encoder"],
                             device=device, ego=self.env.cfg.ego if self.env is not None else None)
-            self.policies[entry["label"]] = p
+            self.policies[key] = p
         return p
 
     def run(self, task: dict, on_reset=None, on_episode=None) -> dict:
@@ -411,7 +423,9 @@ def _cells(summary, methods, vehicles, metric, better, nd, bold=True):
 
 
 def _protocol_text(cfg: dict, runs: int) -> str:
-    return (f"{runs} run{'s' if runs != 1 else ''} of {cfg['episodes']} episode{'s' if cfg['episodes'] != 1 else ''} each, mean ± std over the runs "
+    seeds = (" (run i = the agent of training seed i for methods with several seeds; a reference row drives "
+             "every run)") if cfg.get("seeds_as_runs") else ""
+    return (f"{runs} run{'s' if runs != 1 else ''} of {cfg['episodes']} episode{'s' if cfg['episodes'] != 1 else ''} each{seeds}, mean ± std over the runs "
             f"(population std, ddof=0); scenario {cfg['scenario']}, {cfg['aggressive'] * 100:g} % aggressive drivers, "
             f"control '{cfg['control']}', decision interval {_decision_s(cfg)} s, greedy policies, fixed evaluation seeds "
             f"{(cfg.get('seeds') or {}).get('formula', '2**30 + run * 100000 + episode')} (the same for every method)")
@@ -484,10 +498,14 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
              labels=None, encoders=None, device: str = "cpu", record: int = 0, record_every: int = 2,
              record_scale: int = 2, workers: int = 1, threads: int | None = None, progress: bool = True,
              on_reset=None, style: str = "separate", title: str = "", extra_config: dict | None = None,
-             seed_base: int = EVAL_SEED_BASE) -> dict:
+             seed_base: int = EVAL_SEED_BASE, seeds_as_runs: bool = False) -> dict:
     """Run the protocol (see module docstring); returns {'units_run', 'episodes_run', 'results', 'summary', 'out', 'gifs'}.
 
     seed_base: first evaluation seed (episode seeds are seed_base + run * 100000 + episode).
+    seeds_as_runs: policies that share a label (the training seeds of one method, same --label or
+    same method) form one row; the i-th drives run i, so the row's mean ± std is over training seeds
+    (each on its own run's episodes). Every such group must have the same size k, and runs = k;
+    a label with one policy (a reference row) drives all k runs.
 
     policies: paths of policy.pt files or scripted names. env: EnvConfig overrides (nested dict).
     on_reset(env): called after every reset, before the first action (in-process only; tests use it to
@@ -518,13 +536,24 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
     load_scenario(scenario)  # fails early on an unknown scenario
     out = Path(out)
     entries = policy_entries(policies, labels, encoders)
-    pols, descs, control, env_over = preflight(entries, control, env or {}, device)
-    methods = [p.label for p in pols]
+    pols, descs, control, env_over = preflight(entries, control, env or {}, device, seeds_as_runs)
+    methods = list(dict.fromkeys(p.label for p in pols))
+    groups: dict[str, list[dict]] = {}
+    for e in entries:
+        groups.setdefault(e["label"], []).append(e)
+    if seeds_as_runs:
+        sizes = sorted({len(g) for g in groups.values() if len(g) > 1})
+        if len(sizes) > 1:
+            raise ValueError(f"--seeds-as-runs: every method needs the same number of seeds, got "
+                             f"{ {lb: len(g) for lb, g in groups.items()} }")
+        if sizes:
+            runs = sizes[0]
     cfg = {"scenario": str(scenario), "episodes": int(episodes), "aggressive": float(aggressive), "control": control,
            "env": env_over, "seeds": {"base": seed_base, "run_stride": RUN_STRIDE,
                                       "formula": f"{seed_base} + run * {RUN_STRIDE} + episode"},
            "vehicles": vehicles, "runs": int(runs), "device": device, "record": int(record),
-           "record_every": int(record_every), "policies": descs, **(extra_config or {})}
+           "record_every": int(record_every), "policies": descs, "seeds_as_runs": bool(seeds_as_runs),
+           **(extra_config or {})}
 
     # resume: same protocol, same policy per label
     cfg_path = out / "config.json"
@@ -534,13 +563,13 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
         if diff:
             raise ValueError(f"{out} holds an evaluation with other settings ({', '.join(diff)}): "
                              f"use another --out or the same settings")
-        oldp = {p["label"]: p for p in old.get("policies", [])}
+        oldp = {(p["label"], p.get("member", 0)): p for p in old.get("policies", [])}
         for d in descs:
-            o = oldp.get(d["label"])
+            o = oldp.get((d["label"], d.get("member", 0)))
             if o is not None and (o.get("path"), o.get("name")) != (d.get("path"), d.get("name")):
                 raise ValueError(f"{out}: label {d['label']!r} was evaluated with {o.get('path') or o.get('name')}, "
                                  f"now {d.get('path') or d.get('name')}: use another --label or --out")
-        cfg["policies"] = descs + [p for lb, p in oldp.items() if lb not in methods]
+        cfg["policies"] = descs + [p for key, p in oldp.items() if key[0] not in methods]
         cfg["vehicles"] = sorted(set(vehicles) | set(old.get("vehicles", [])))
         cfg["runs"] = max(int(runs), int(old.get("runs", 0)))
     out.mkdir(parents=True, exist_ok=True)
@@ -556,7 +585,8 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
     tasks = []
     for v in vehicles:
         for run in range(runs):
-            for e in entries:
+            for label, group in groups.items():
+                e = group[run] if seeds_as_runs and len(group) > 1 else group[0]
                 if (e["label"], v, run) in done:
                     continue
                 tasks.append({"entry": e, "vehicles": v, "run": run, "episodes": int(episodes), "control": control,
@@ -600,7 +630,7 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
         if workers == 1 or len(tasks) <= 1:
             runner = UnitRunner()
             for p, e in zip(pols, entries):
-                runner.policies[e["label"]] = p
+                runner.policies[e["key"]] = p
             try:
                 for t in tasks:
                     if bar is not None:
@@ -641,6 +671,9 @@ def build_parser(prog: str, description: str, default_scenario: str) -> argparse
                          "always_accelerate, always_coast, random) or a reference driver (rule, autopilot); repeat for more")
     ap.add_argument("--references", default=",".join(REFERENCES),
                     help=f"reference rows added to the tables (default {','.join(REFERENCES)}; 'none' for none)")
+    ap.add_argument("--seeds-as-runs", action="store_true",
+                    help="policies with the same label (the seeds of one method) form one row; the i-th seed drives "
+                         "run i, so mean ± std is over training seeds (runs = the number of seeds)")
     ap.add_argument("--seed-base", type=int, default=EVAL_SEED_BASE,
                     help=f"first evaluation seed; seeds are BASE + run * {RUN_STRIDE} + episode (default 2**30 = {EVAL_SEED_BASE}, "
                          f"disjoint from training)")
@@ -685,7 +718,7 @@ def run_cli(a, style: str = "separate", title: str = "", extra_config: dict | No
         policies = with_references(a.policy, a.references)
         labels = (a.label + [None] * (len(policies) - len(a.policy))) if a.label else None
         encoders = (a.encoder + [None] * (len(policies) - len(a.policy))) if a.encoder else None
-        res = evaluate(policies, a.out, seed_base=a.seed_base, scenario=a.scenario, vehicles=a.vehicles, runs=a.runs, episodes=a.episodes,
+        res = evaluate(policies, a.out, seed_base=a.seed_base, seeds_as_runs=a.seeds_as_runs, scenario=a.scenario, vehicles=a.vehicles, runs=a.runs, episodes=a.episodes,
                        aggressive=a.aggressive, control=a.control, env=parse_sets(a.set), labels=labels,
                        encoders=encoders, device=a.device, record=a.record, record_every=a.record_every,
                        record_scale=a.record_scale, workers=a.workers, threads=a.threads, progress=not a.no_progress,

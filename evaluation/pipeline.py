@@ -63,7 +63,7 @@ class Profile:
 
 PROFILES = {
     "demo": Profile(
-        name="demo", frames=3000, vae_profile="cpu", vae_max_steps=400, heads=[["rec", "plan", "pred"]],
+        name="demo", frames=3000, vae_profile="cpu", vae_max_steps=300, heads=[["rec", "plan", "pred"]],
         methods=["ours"], scenarios=["intersection5"], seeds=[0], rl_steps=2000,
         curriculum=[{"vehicles": 0, "steps": 500}, {"vehicles": 10, "steps": 500}, {"vehicles": 50, "steps": 500},
                     {"vehicles": 100, "steps": 0}],

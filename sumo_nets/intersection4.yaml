@@ -14,5 +14,5 @@ traffic:
   entries: [a0_in, a1_in, a2_in, a3_in]
   exits: [a0_out, a1_out, a2_out, a3_out]
 episode:
-  length_s: 60.0
+  length_s: 90.0
   warmup_s: 40.0

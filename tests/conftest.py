@@ -34,6 +34,7 @@ def make_env():
     def _make(scenario="intersection5", **kw):
         kw.setdefault("vehicles", 0)
         kw.setdefault("aggressive", 0.0)
+        kw.setdefault("decision_s", 0.1)  # per-step mechanics: one env step = one SUMO step unless a test says otherwise
         env = sumo_bev.make(scenario, **kw)
         envs.append(env)
         return env

@@ -176,11 +176,11 @@ def test_reward_is_the_sum_of_its_terms(make_env):
         terms = info["reward_terms"]
         assert set(terms) == TERMS
         assert math.isclose(r, sum(terms.values()), rel_tol=1e-12, abs_tol=1e-12)
-        w = env.cfg.reward
-        assert terms["time"] == w.time
-        assert terms["steer"] == pytest.approx(w.steer * info["steer"] ** 2)
-        assert terms["lateral_accel"] == pytest.approx(w.lateral_accel * abs(info["lateral_accel"]))
-        assert terms["off_route"] == (w.off_route if info["events"]["off_route"] else 0.0)
+        w, dt = env.cfg.reward, env.dt  # rates times the step's seconds (one SUMO step per env step here)
+        assert terms["time"] == pytest.approx(w.time * dt)
+        assert terms["steer"] == pytest.approx(w.steer * info["steer"] ** 2 * dt)
+        assert terms["lateral_accel"] == pytest.approx(w.lateral_accel * abs(info["lateral_accel"]) * dt)
+        assert terms["off_route"] == pytest.approx(w.off_route * dt if info["events"]["off_route"] else 0.0)
         assert info["events"]["off_route"] == (info["events"]["route_distance"] > w.off_route_distance)
         seen_nonzero |= {k for k, v in terms.items() if v != 0.0}
         if term or trunc:
@@ -191,8 +191,8 @@ def test_reward_is_the_sum_of_its_terms(make_env):
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("v0,want", [(5.0, 5.0), (9.9, 9.9), (12.0, 0.0), (18.0, 0.0)])
 def test_speed_term_is_capped_at_the_target_speed(make_env, v0, want):
-    """speed term = min(v, 10); above 10 m/s the overspeed penalty (-10) is added."""
-    env = make_env("intersection5", seed=2, sim={"warmup_s": 0.0}, ego={"initial_speed": v0})
+    """Paper preset, one 0.1 s step: speed term = min(v, 10); above 10 m/s the overspeed penalty (-10) is added."""
+    env = make_env("intersection5", seed=2, sim={"warmup_s": 0.0}, ego={"initial_speed": v0}, reward={"preset": "paper"})
     env.reset()
     _, r, _, _, info = env.step(COAST)
     v = info["speed"]
@@ -209,8 +209,8 @@ def test_reward_weights_are_configuration(make_env):
     env.reset()
     _, r, _, _, info = env.step(5)  # coast, steer left 0.15
     t = info["reward_terms"]
-    assert t["speed"] == pytest.approx(2.0 * 6.0 - 3.0)
-    assert t["time"] == -0.5 and t["steer"] == pytest.approx(-2.0 * 0.15 ** 2)
+    assert t["speed"] == pytest.approx((2.0 * 6.0 - 3.0) * 0.1)  # per metre / per second, times the 0.1 s step
+    assert t["time"] == pytest.approx(-0.05) and t["steer"] == pytest.approx(-2.0 * 0.15 ** 2 * 0.1)
     assert r == pytest.approx(sum(t.values()))
 
 
@@ -331,7 +331,7 @@ def test_start_must_not_be_doomed_by_traffic_from_behind(make_env):
 
 @pytest.mark.timeout(240)
 def test_async_vector_env_two_processes():
-    fns = [functools.partial(sumo_bev.make, "intersection5", vehicles=5, aggressive=0.0,
+    fns = [functools.partial(sumo_bev.make, "intersection5", vehicles=5, aggressive=0.0, decision_s=0.1,
                              sim={"warmup_s": 1.0, "episode_length_s": 1.0}) for _ in range(2)]
     venv = gym.vector.AsyncVectorEnv(fns, context="spawn")
     try:

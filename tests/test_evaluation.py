@@ -61,7 +61,8 @@ def tiny(tmp_path_factory):
         run = root / "rl" / "intersection5" / "ours" / "seed0"
         train(DQNConfig(scenario="intersection5", method="ours", encoder=str(root / "vae" / "vae.pt"), control="speed",
                         total_steps=200, num_envs=1, learning_starts=50, batch_size=16, buffer_size=1000,
-                        curriculum=[Stage(0, 0)], env={"sim": {"warmup_s": 3, "episode_length_s": 10}}, progress=False,
+                        curriculum=[Stage(0, 0)], env={"sim": {"warmup_s": 3, "episode_length_s": 10}, "decision_s": 0.1},
+                        progress=False,
                         device="cpu"), run)
     finally:
         torch.set_num_threads(before)
@@ -119,8 +120,8 @@ def test_always_brake_never_succeeds_and_never_crashes_on_an_empty_road(tmp_path
     assert sorted(int(e["seed"]) for e in eps) == [eval_seed(r, k) for r in (0, 1) for k in (0, 1)]
     for e in eps:
         assert (e["success"], e["crash"], e["off_road"], e["timeout"], e["red_lights"]) == ("0", "0", "0", "1", "0")
-        assert int(e["steps"]) == 80 and float(e["length_s"]) == pytest.approx(8.0)
-        assert float(e["reward"]) == pytest.approx(-8.0)  # standing still: only the time term, -0.1 per step
+        assert int(e["steps"]) == 16 and float(e["length_s"]) == pytest.approx(8.0)  # 0.5 s decisions
+        assert float(e["reward"]) == pytest.approx(-0.8)  # standing still: only the time term, -0.1 per second
     for r in res["results"]:
         assert (r["crash_pct"], r["success_pct"], r["red_light_pct"], r["timeout_pct"]) == (0.0, 0.0, 0.0, 100.0)
         assert r["mean_length_s"] == pytest.approx(8.0)
@@ -250,7 +251,7 @@ def test_generalise_command_on_a_tiny_model(tiny, tmp_path):
     out = tmp_path / "gen"
     cmd = [sys.executable, "-m", "evaluation.generalise", "--policy", str(tiny["policy"]), "--policy", "always_brake",
            "--vehicles", "0,2", "--runs", "2", "--episodes", "1", "--set", "sim.episode_length_s=5",
-           "--set", "sim.warmup_s=2", "--out", str(out), "--workers", "2", "--no-progress"]
+           "--set", "sim.warmup_s=2", "--out", str(out), "--workers", "2", "--no-progress", "--references", "none"]
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=170,
                        env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert p.returncode == 0, p.stderr[-3000:]

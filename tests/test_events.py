@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import ACCEL, BRAKE, COAST, RIGHT, S_COAST, ahead_of_ego, ego_frame, lane_point, park_vehicle
+from sumo_bev.config import RewardConfig
 from sumo_bev.events import collisions
 from sumo_bev.geometry import Polyline, centre_from_front, yaw_from_sumo_angle
 from sumo_bev.raster import Boxes
@@ -57,7 +58,7 @@ def test_collision_with_a_parked_car_ahead_on_the_lane(make_env, seed):
     assert ev["collision"] and ev["collided_with"] == ["parked"]
     assert gap <= 0 and gap > -(info["speed"] * 0.1 + 1e-9)  # contact happened in this very step
     assert env.bridge.traci.vehicle.getLaneID("ego") == env.route_edges[0] + "_0"  # on the lane, not the junction
-    assert info["reward_terms"]["collision"] == -200.0
+    assert info["reward_terms"]["collision"] == RewardConfig().collision
     assert term and not trunc
     assert info["episode_stats"]["collisions"] == 1
     assert all(s[1] > -100 for s in steps[:-1])
@@ -95,7 +96,7 @@ def test_collision_inside_the_junction(make_env, lane, side_on):
     assert ev["collision"] and ev["collided_with"] == ["blocker"], ev
     assert term and not trunc and not ev["off_road"]
     assert t.vehicle.getLaneID("ego").startswith(":C_")  # the ego is inside the junction
-    assert info["reward_terms"]["collision"] == -200.0
+    assert info["reward_terms"]["collision"] == RewardConfig().collision
     d_centres = np.linalg.norm(env.ego.pose[:2] - np.asarray(centre))
     assert d_centres < (EGO_L if not side_on else 0.5 * (EGO_L + 1.8)) + 0.5
 
@@ -158,13 +159,13 @@ def _with(n, base, **chars):
 
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("control,action", [("full", ACCEL), ("speed", S_COAST)])
-def test_red_crossing_is_detected_once_and_costs_ten(make_env, control, action):
+def test_red_crossing_is_detected_once_and_costs_its_penalty(make_env, control, action):
     infos = _cross_stop_line(make_env, lambda n: "r" * n, control, action)
     flagged = [i for i, info in enumerate(infos) if info["events"]["red_light"]]
     assert len(flagged) == 1
     info = infos[flagged[0]]
     assert info["events"]["red_light_tls"] == ["C"]
-    assert info["reward_terms"]["red_light"] == -10.0
+    assert info["reward_terms"]["red_light"] == RewardConfig().red_light
     assert all(x["reward_terms"]["red_light"] == 0.0 for k, x in enumerate(infos) if k != flagged[0])
     assert infos[-1]["episode_stats"]["red_lights"] == 1
     assert not any(x["events"]["collision"] for x in infos)  # red lights only cost reward
@@ -232,7 +233,7 @@ def test_leaving_the_road_ends_the_episode(make_env):
     steps = _drive_into(env, RIGHT, 100)  # turn right off the right-hand lane
     _, reward, term, trunc, info = steps[-1]
     assert term and not trunc
-    assert info["events"]["off_road"] and info["reward_terms"]["off_road"] == -200.0
+    assert info["events"]["off_road"] and info["reward_terms"]["off_road"] == RewardConfig().off_road
     assert not env.renderer.static.on_road(*info["ego_pose"][:2])
     assert len(steps) < 40
     assert not any(s[4]["events"]["off_road"] for s in steps[:-1])

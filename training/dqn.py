@@ -92,6 +92,11 @@ class DQNConfig:
     """Hidden layers of the Q-network (paper: 128, 64)."""
     double_dqn: bool = True
     """Double DQN targets (False = the paper's standard DQN)."""
+    reward_scale: float = 0.01
+    """Rewards are multiplied by this before they enter the replay buffer (logs show unscaled returns).
+    With the Huber TD loss a TD error above 1 gives a constant gradient, so at the env's scale (crash
+    -300, red -150) the rare crash targets were fitted like a median and ignored: greedy Q-values
+    stayed at +10..+60 one second before a crash (measured). 0.01 puts a crash at -3."""
     buffer_size: int = 100_000
     batch_size: int = 64
     learning_starts: int = 2_000
@@ -133,6 +138,7 @@ class DQNConfig:
         need(self.control in ("full", "speed"), "control", f"must be 'full' or 'speed', got {self.control!r}")
         need(self.total_steps > 0 and self.num_envs >= 1, "total_steps/num_envs", "must be positive")
         need(0 < self.gamma <= 1 and self.lr > 0, "gamma/lr", "gamma in (0, 1], lr > 0")
+        need(0 < self.reward_scale < 1e6 and self.reward_scale == self.reward_scale, "reward_scale", "must be a positive number")
         need(self.buffer_size >= self.batch_size > 0, "buffer_size", "must be >= batch_size > 0")
         need(0 <= self.eps_end <= self.eps_start <= 1 and 0 < self.eps_fraction <= 1, "eps_*", "need 0 <= eps_end <= eps_start <= 1")
         need(len(self.curriculum) >= 1 and all(s.vehicles >= 0 and s.steps >= 0 for s in self.curriculum), "curriculum",
@@ -361,7 +367,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
             c2 = clock()
             valid = ~prev_done  # NEXT_STEP autoreset: the step after an ending only resets that env
             if valid.any():
-                buffer.add(obs[valid], actions[valid], reward[valid], next_obs[valid], term[valid])
+                buffer.add(obs[valid], actions[valid], reward[valid] * cfg.reward_scale, next_obs[valid], term[valid])
                 agent.observe(next_obs[valid])  # input standardisation of the Q-network
             done = (term | trunc) & valid
             t_now = np.asarray(info.get("time_s", np.zeros(n)), dtype=np.float64)
