@@ -72,8 +72,8 @@ PROFILES = {
         name="cpu", frames=20000, vae_profile="cpu", vae_max_steps=0,
         heads=[["rec"], ["rec", "plan"], ["rec", "pred"], ["rec", "plan", "pred"]],
         methods=["dqn_rec", "dqn_rec_plan", "dqn_rec_pred", "dqn_rec_plan_pred", "ours"],
-        scenarios=["roundabout", "intersection5"], seeds=[0, 1, 2], rl_steps=30_000,
-        curriculum=[{"vehicles": 0, "steps": 1_500}, {"vehicles": 10, "steps": 4_500}, {"vehicles": 50, "steps": 9_000},
+        scenarios=["roundabout", "intersection5"], seeds=[0, 1, 2], rl_steps=45_000,
+        curriculum=[{"vehicles": 0, "steps": 2_000}, {"vehicles": 10, "steps": 7_000}, {"vehicles": 50, "steps": 14_000},
                     {"vehicles": 100, "steps": 0}], num_envs=1, rl_config="training/configs/cpu_speed.yaml"),
     "paper": Profile(
         name="paper", frames=200_000, vae_profile="paper", vae_max_steps=0,

@@ -255,16 +255,16 @@ class RewardConfig:
     """Reward weights in physical units (paper §V-B terms): rates are per second or per metre,
     penalties per event, so a return does not depend on ``decision_s`` or ``step_length``.
 
-    Every term is reported in ``info['reward_terms']``. The defaults keep the paper's ratios
-    between the rate terms at a tenth of its scale (speed term: 1 per metre instead of
-    10 per metre) and set the event penalties so that waiting for green beats running the
-    red and a crash never pays for the time it saves (the arithmetic is in the README).
+    Every term is reported in ``info['reward_terms']``. The defaults keep the paper's time
+    term (-1 per second), put the other rate terms at a tenth of the paper's (speed term: 1 per
+    metre instead of 10) and set the event penalties so that waiting for green beats running
+    the red and a crash never pays for the time it saves (the arithmetic is in the README).
     ``preset: paper`` gives the paper's per-step weights exactly (at the paper's 0.1 s step).
     """
 
     preset: str = "default"
     """Name in REWARD_PRESETS the other fields start from ('default' or 'paper')."""
-    collision: float = -300.0
+    collision: float = -400.0
     """Added once when the ego collides (the episode ends). Paper: -200."""
     speed_weight: float = 1.0
     """Speed term per metre driven: speed_weight * min(speed, target_speed) * elapsed seconds. Paper: 10 (1 per 0.1 s step per m/s)."""
@@ -279,11 +279,11 @@ class RewardConfig:
     """Per second, times steering command^2 (command = fraction of max wheel angle). Paper: -5."""
     lateral_accel: float = -0.2
     """Per second, times |lateral acceleration| (m/s^2). Paper: -2."""
-    red_light: float = -150.0
+    red_light: float = -200.0
     """Added per red stop line crossed (the episode goes on). Paper: -10."""
-    time: float = -0.1
-    """Per second. Paper: -1 (-0.1 per step)."""
-    off_road: float = -300.0
+    time: float = -1.0
+    """Per second (the paper's -0.1 per 0.1 s step)."""
+    off_road: float = -400.0
     """Added when the ego centre leaves the drivable area (episode ends). Not in the paper:
     CARLA's kerbs keep a car on the map, SUMO does not, so leaving is treated like a crash."""
     goal: float = 0.0

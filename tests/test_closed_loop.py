@@ -52,7 +52,7 @@ def test_return_does_not_depend_on_step_length(make_env):
         env.close()
     (_, a, ia, _), (_, b, ib, _) = res[0.1], res[0.05]
     assert ia["time_s"] == pytest.approx(8.0) and ib["time_s"] == pytest.approx(8.0)
-    assert a["time"] == pytest.approx(-0.8) and b["time"] == pytest.approx(-0.8)
+    assert a["time"] == pytest.approx(-8.0) and b["time"] == pytest.approx(-8.0)
     assert b["speed"] == pytest.approx(a["speed"], rel=0.03)
 
 
@@ -147,6 +147,7 @@ def test_default_weights_make_waiting_for_green_and_not_crashing_pay():
     assert -w.red_light > progress_after_stop_line * w.speed_weight - w.time * longest_red_s
     longest_episode_s, longest_route_m = 150.0, 200.0
     assert -w.collision > longest_route_m * w.speed_weight - w.time * longest_episode_s
+    assert -w.time * longest_episode_s > -w.collision / 3  # standing through an episode is not free
 
 
 def test_lateral_resolution_follows_control():

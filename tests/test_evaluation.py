@@ -121,7 +121,7 @@ def test_always_brake_never_succeeds_and_never_crashes_on_an_empty_road(tmp_path
     for e in eps:
         assert (e["success"], e["crash"], e["off_road"], e["timeout"], e["red_lights"]) == ("0", "0", "0", "1", "0")
         assert int(e["steps"]) == 16 and float(e["length_s"]) == pytest.approx(8.0)  # 0.5 s decisions
-        assert float(e["reward"]) == pytest.approx(-0.8)  # standing still: only the time term, -0.1 per second
+        assert float(e["reward"]) == pytest.approx(-8.0)  # standing still: only the time term, -1 per second
     for r in res["results"]:
         assert (r["crash_pct"], r["success_pct"], r["red_light_pct"], r["timeout_pct"]) == (0.0, 0.0, 0.0, 100.0)
         assert r["mean_length_s"] == pytest.approx(8.0)

@@ -1,0 +1,78 @@
+"""Export trained DQN agents into a self-contained folder (the repository's ``models/``).
+
+    python -m training.export runs/cpu/rl/intersection5/ours/seed0 --out models
+
+copies, per run directory, ``policy.pt`` (its encoder path rewritten to the exported VAE,
+relative to the folder that holds ``--out``), ``config.yaml``, ``summary.json`` and
+``episodes.csv`` to ``OUT/<scenario>/<method>/<run name>/``, and the VAE it was trained with
+(``vae.pt``, ``config.yaml``, ``summary.json``) once to ``OUT/vae/<heads>/``.
+``evaluation.evaluate --policy models/intersection5/ours/seed0/policy.pt`` then works from a
+fresh clone: the relative encoder path is resolved above the policy file. Files are written
+atomically; running it again overwrites the same files.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import torch
+
+from sumo_bev.atomic import torch_save, write_text
+
+
+def _copy(src: Path, dst: Path):
+    if src.is_file():
+        write_text(dst, src.read_text())
+
+
+def export_run(run: Path, out: Path) -> dict:
+    """Export one run directory; returns {'policy': path, 'vae': path}."""
+    from evaluation.policies import _find_encoder, read_policy_file
+    from training.dqn import METHODS, heads_name
+
+    run, out = Path(run), Path(out)
+    pol_path = run / "policy.pt"
+    meta = read_policy_file(pol_path)  # clear errors for a missing or unfinished run
+    cfg = meta["config"]
+    method, scenario = meta["method"], Path(str(cfg.get("scenario", "scenario"))).stem
+    heads = heads_name(METHODS[method][0])
+    enc = _find_encoder(Path(meta["encoder"]), pol_path)
+    if not enc.is_file():
+        raise FileNotFoundError(f"{pol_path}: its encoder {meta['encoder']} is not there")
+    vae_dir = out / "vae" / heads
+    if not (vae_dir / "vae.pt").is_file() or (vae_dir / "vae.pt").read_bytes() != enc.read_bytes():
+        vae_dir.mkdir(parents=True, exist_ok=True)
+        tmp = vae_dir / "vae.pt.tmp"
+        shutil.copyfile(enc, tmp)
+        tmp.replace(vae_dir / "vae.pt")
+    for name in ("config.yaml", "summary.json"):
+        _copy(enc.parent / name, vae_dir / name)
+    dst = out / scenario / method / run.name
+    ck = torch.load(pol_path, map_location="cpu", weights_only=True)
+    ck["encoder"] = (vae_dir / "vae.pt").as_posix()  # relative to the folder holding OUT (found above the policy)
+    ck["exported_from"] = str(run)
+    torch_save(ck, dst / "policy.pt")
+    for name in ("config.yaml", "summary.json", "episodes.csv"):
+        _copy(run / name, dst / name)
+    return {"policy": str(dst / "policy.pt"), "vae": str(vae_dir / "vae.pt")}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m training.export", description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+", help="run directories of training.dqn (each with policy.pt)")
+    ap.add_argument("--out", default="models", help="export folder (default models)")
+    a = ap.parse_args(argv)
+    try:
+        done = [export_run(Path(r), Path(a.out)) for r in a.runs]
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(done, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
