@@ -14,7 +14,8 @@ PROFILE  ?= cpu
 METHOD   ?= ours
 CONTROL  ?= speed
 SEED     ?= 0
-STEPS    ?= 60000
+STEPS    ?=
+RL_CONFIG ?= training/configs/cpu_speed.yaml
 VAE_DIR  ?= runs/vae
 DEVICE   ?= auto
 AGGRESSIVE ?= $(if $(filter intersection5 intersection4,$(SCENARIO)),0.5,0.2)
@@ -36,7 +37,7 @@ help:
 	@echo "make nets    - build (netconvert) and check the shipped scenarios"
 	@echo "make dataset [FRAMES=20000 WORKERS=2 EXECUTOR=local|ray]  - BEV dataset under $(DATA)"
 	@echo "make train-vae [HEADS=rec,plan,pred PROFILE=cpu|paper]    - multi-head VAE under runs/vae/<heads>"
-	@echo "make train-rl SCENARIO=intersection5 [METHOD=ours CONTROL=speed|full SEED=0 STEPS=60000 VAE_DIR=runs/vae]"
+	@echo "make train-rl SCENARIO=intersection5 [METHOD=ours CONTROL=speed|full SEED=0 STEPS=45000 VAE_DIR=runs/vae RL_CONFIG=...]"
 	@echo "make evaluate SCENARIO=... METHOD=... [RUNS=3 EPISODES=100]  - paper tables under runs/eval/ (runs/rl agents, else models/)"
 	@echo "make generalise [METHOD=...]  - intersection5 agents on intersection4 (paper Table IV)"
 	@echo "make curves   - learning curves of every run under runs/rl"
@@ -80,8 +81,8 @@ train-vae: $(STAMP)
 	$(PY) -m training.vae --data $(DATA) --heads $(HEADS) --profile $(PROFILE) --device $(DEVICE) --out runs/vae/$(HEADS_NAME)
 
 train-rl: $(STAMP)
-	$(PY) -m training.dqn --scenario $(SCENARIO) --method $(METHOD) --control $(CONTROL) --seed $(SEED) \
-	    --steps $(STEPS) --device $(DEVICE) --aggressive $(AGGRESSIVE) --vae-dir $(VAE_DIR) \
+	$(PY) -m training.dqn --config $(RL_CONFIG) --scenario $(SCENARIO) --method $(METHOD) --control $(CONTROL) \
+	    --seed $(SEED) $(if $(STEPS),--steps $(STEPS)) --device $(DEVICE) --aggressive $(AGGRESSIVE) --vae-dir $(VAE_DIR) \
 	    --out runs/rl/$(SCENARIO)/$(METHOD)/seed$(SEED)
 
 evaluate: $(STAMP)

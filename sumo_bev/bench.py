@@ -474,7 +474,7 @@ def parse_args(argv=None):
                                                          "rates are the median block")
     p.add_argument("--seed", type=int, default=0, help="SUMO/traffic seed (raw) and env seed")
     p.add_argument("--policy", choices=("scripted", "constant"), default="scripted",
-                   help="env actions: the demo's scripted driver, or the constant (0, 0) action")
+                   help="env actions: the rule driver (sumo_bev.drivers), or the constant (0, 0) action")
     p.add_argument("--only", choices=sorted(SECTIONS), default=None, help="run only this section")
     a = p.parse_args(argv)
     if a.steps < 1:

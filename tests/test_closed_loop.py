@@ -1,6 +1,8 @@
 """The learnable closed loop: decision interval, reward in physical units, signal offsets, reference drivers."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -254,3 +256,45 @@ def test_evaluate_seed_base_changes_episodes_and_stays_deterministic(tmp_path):
     assert "1073742601 + run * 100000 + episode" in (tmp_path / "b" / "tables.md").read_text()
     with pytest.raises(ValueError, match="seed-base"):
         evaluate(["random"], tmp_path / "d", seed_base=-1, **kw)
+
+
+# --------------------------------------------------------------------------------------
+# shipped agents (models/)
+# --------------------------------------------------------------------------------------
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+
+
+def _shipped():
+    return sorted(MODELS.glob("*/*/seed*/policy.pt"))
+
+
+def test_shipped_models_are_there_and_small():
+    pols = _shipped()
+    found = {(p.parents[2].name, p.parents[1].name) for p in pols}
+    assert {("intersection5", "ours"), ("intersection5", "dqn_rec"), ("roundabout", "ours"), ("roundabout", "dqn_rec")} <= found
+    total = sum(f.stat().st_size for f in MODELS.rglob("*") if f.is_file())
+    assert total <= 40 * 2**20, f"models/ holds {total / 2**20:.1f} MB"
+    for p in pols:
+        assert (p.parent / "config.yaml").is_file()
+
+
+def test_shipped_models_load_and_act(monkeypatch, tmp_path):
+    from evaluation.policies import load_policy
+
+    monkeypatch.chdir(tmp_path)  # the encoder path is found relative to the policy file, not the working directory
+    env = None
+    try:
+        import sumo_bev
+
+        env = sumo_bev.make("intersection5", vehicles=10, aggressive=0.5, control="speed", **SHORT)
+        obs, _ = env.reset(seed=2**30)
+        for p in _shipped():
+            pol = load_policy(p, control="speed")
+            a = pol.act(np.stack([obs, obs]))
+            assert a.shape == (2,) and a.dtype == np.int64 and 0 <= a.min() and a.max() < 3 and a[0] == a[1]
+            assert pol.rep.state_dim == (21 if pol.method == "ours" else 20)
+            obs, *_ = env.step(int(a[0]))
+    finally:
+        if env is not None:
+            env.close()

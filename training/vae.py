@@ -170,7 +170,9 @@ PROFILES: dict[str, dict] = {
     "cpu": {
         "profile": "cpu",
         "channels": 16,        # ResNet-18 stages 16-32-64-128 instead of 64-128-256-512 (~16x fewer FLOPs)
-        "epochs": 8,           # 15k frames: ~5 min on 2 idle cores (~400 img/s), 10-20 min on a busy machine
+        "epochs": 20,          # 20k frames: ~17 min on 2 idle cores (~400 img/s). At 8 epochs the plan head had not
+                               # learned yet (validation plan IoU 0.0) and a linear probe could not read the
+                               # signal state from mu (85 % vs 93 % for always 'red')
         "lr": 1e-3,            # the small network trains faster at a larger step size
         "val_max_frames": 1024,
         "memory_limit_gb": 4.0,  # this machine's RAM is shared
