@@ -298,3 +298,22 @@ def test_shipped_models_load_and_act(monkeypatch, tmp_path):
     finally:
         if env is not None:
             env.close()
+
+
+def test_evaluate_seeds_as_runs_puts_one_seed_on_each_run(tmp_path):
+    from evaluation.evaluate import evaluate, read_csv
+
+    kw = dict(vehicles=[0], episodes=1, aggressive=0.0, control="speed",
+              env={"sim": {"episode_length_s": 4.0, "warmup_s": 1.0}}, progress=False)
+    res = evaluate(["random", "always_accelerate", "always_brake"], tmp_path / "s", labels=["m", "m", "always_brake"],
+                   runs=1, seeds_as_runs=True, **kw)
+    rows = read_csv(tmp_path / "s" / "results.csv")
+    assert sorted((r["method"], r["run"]) for r in rows) == [("always_brake", "0"), ("always_brake", "1"), ("m", "0"), ("m", "1")]
+    eps = {(r["method"], r["run"]): r for r in read_csv(tmp_path / "s" / "episodes.csv")}
+    # run 1 of 'm' is always_accelerate (the second member): it drives further than run 0's random policy
+    assert float(eps[("m", "1")]["progress_m"]) > float(eps[("m", "0")]["progress_m"])
+    assert res["summary"][0]["runs"] == 2
+    assert "run i = the agent of training seed i" in (tmp_path / "s" / "tables.md").read_text()
+    with pytest.raises(ValueError, match="same number of seeds"):
+        evaluate(["random", "always_accelerate", "always_brake", "random", "always_coast"], tmp_path / "t",
+                 labels=["m", "m", "b", "b", "b"], runs=1, seeds_as_runs=True, **kw)
