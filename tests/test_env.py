@@ -139,7 +139,7 @@ def test_same_seed_same_episode_in_another_process(make_env):
     env.close()
     code = f"""
 import hashlib, numpy as np, sumo_bev
-env = sumo_bev.make("intersection5", vehicles=20, aggressive=0.3, sim={{"warmup_s": 5.0}})
+env = sumo_bev.make("intersection5", vehicles=20, aggressive=0.3, decision_s=0.1, sim={{"warmup_s": 5.0}})
 obs, info = env.reset(seed=7)
 frames, rewards = [obs], []
 for a in {ACTIONS!r}:

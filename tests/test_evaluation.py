@@ -136,7 +136,7 @@ def test_always_accelerate_reaches_the_goal_or_runs_a_red_and_counts_match_the_e
     eps = _rows(tmp_path / "episodes.csv")
     assert len(eps) == 4
     # replay every evaluation episode by hand and count from the per-step info
-    env = make_env("intersection5", vehicles=0, aggressive=0.0, control="speed", **env_over)
+    env = make_env("intersection5", vehicles=0, aggressive=0.0, control="speed", decision_s=0.5, **env_over)  # as evaluated
     for e in eps:
         env.reset(seed=int(e["seed"]))
         total, steps, reds = 0.0, 0, 0
