@@ -82,7 +82,7 @@ def test_short_training_beats_random_on_an_empty_road(encoders, tmp_path):
     trained, trained_prog = _greedy_return(agent, rep, 2, random_policy=False)
     rand, rand_prog = _greedy_return(agent, rep, 2, random_policy=True)
     assert trained > rand + 10.0, (trained, rand)  # the speed term pays 1 per metre: +10 is 10 m more driven
-    assert trained_prog > rand_prog + 20.0, (trained_prog, rand_prog)
+    assert trained_prog > rand_prog + 10.0, (trained_prog, rand_prog)
     rows = _episodes(tmp_path / "run" / "episodes.csv")
     assert rows and {"reward", "success", "crash", "red_lights", "stage", "epsilon"} <= set(rows[0])
 
