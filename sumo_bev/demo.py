@@ -30,6 +30,9 @@ from .atomic import replacing
 from .channels import CHANNELS, to_rgb
 from .drivers import RuleDriver
 
+_GRID_COLS = 4
+
+
 def _label(img: np.ndarray, text: str, org, scale: float = 0.42, colour=(255, 255, 255)):
     import cv2
 

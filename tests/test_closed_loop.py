@@ -317,3 +317,15 @@ def test_evaluate_seeds_as_runs_puts_one_seed_on_each_run(tmp_path):
     with pytest.raises(ValueError, match="same number of seeds"):
         evaluate(["random", "always_accelerate", "always_brake", "random", "always_coast"], tmp_path / "t",
                  labels=["m", "m", "b", "b", "b"], runs=1, seeds_as_runs=True, **kw)
+
+
+def test_demo_records_the_rule_driver(tmp_path):
+    from sumo_bev.demo import main as demo_main
+
+    assert demo_main(["--scenario", "intersection5", "--vehicles", "5", "--steps", "6", "--out", str(tmp_path)]) == 0
+    for f in ("episode.gif", "channels.png", "episode.csv", "config.yaml"):
+        assert (tmp_path / f).stat().st_size > 0, f
+    import csv
+
+    rows = list(csv.DictReader((tmp_path / "episode.csv").open()))
+    assert len(rows) == 6 and all(r["driver"] for r in rows) and float(rows[-1]["time_s"]) == pytest.approx(3.0)
