@@ -1,4 +1,4 @@
-"""The one named specification of the BEV channels (DESIGN.md §2).
+"""The one named specification of the BEV channels (README, *Observation: the 11 BEV channels*).
 
 Written into every dataset and checkpoint (:func:`spec`); readers compare it with
 :func:`check_spec` so that a model is never fed channels in another order.

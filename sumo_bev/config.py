@@ -173,7 +173,7 @@ def _need(cond: bool, where: str, name: str, msg: str):
 
 @dataclass
 class BEVConfig:
-    """Bird's-eye-view raster, ego-centred and heading up (DESIGN.md §2)."""
+    """Bird's-eye-view raster, ego-centred and heading up (README: *Observation: the 11 BEV channels*)."""
 
     height: int = 64
     """Rows (pixels)."""

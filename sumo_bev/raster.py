@@ -1,4 +1,4 @@
-"""Ego-centred BEV rasteriser (DESIGN.md §2), in the style of CARLA-Roach's renderer.
+"""Ego-centred BEV rasteriser (channels and extents: README, *Observation*), in the style of CARLA-Roach's renderer.
 
 The static layers (road, lane lines, lane centres) are pre-rendered once per network in
 world coordinates at half the BEV pixel size; each frame warps the ego's window out of

@@ -2,8 +2,8 @@
 
 Aggressive drivers (vType ``bg_aggressive``) run red lights (``jmDriveAfterRedTime``) and
 ignore foes that have the right of way with probability ``ignore_foe_prob``
-(``jmIgnoreFoeProb`` / ``jmIgnoreJunctionFoeProb`` with ``jmIgnoreFoeSpeed``); see
-DESIGN.md §3. Ordinary drivers (``bg_normal``) are SUMO's default Krauss drivers.
+(``jmIgnoreFoeProb`` / ``jmIgnoreJunctionFoeProb`` with ``jmIgnoreFoeSpeed``). (At run time SUMO ignores
+``vehicletype.setParameter(t, 'jmDriveAfterRedTime', ...)``, so these are vType XML attributes.) Ordinary drivers (``bg_normal``) are SUMO's default Krauss drivers.
 """
 from __future__ import annotations
 
