@@ -89,8 +89,7 @@ class RuleDriver:
                 self.stops.append((float(s), i))
         self.stops.sort()
         # where the route enters each junction: the end of every normal lane it uses but the last
-        _, lanes = nm.route_centreline(env.route_edges)
-        self.entries = sorted(float(route.project(nm.lanes[ln].shape[-1])[1]) for ln in lanes[:-1])
+        self.entries = sorted(float(route.project(nm.lanes[ln].shape[-1])[1]) for ln in env.route_lanes[:-1])
         self.accel = env.actions[:, 0]
         e = env.cfg.ego
         acc = np.array([longitudinal_accel(e, float(a), 1.0) for a in self.accel])  # m/s^2 while moving

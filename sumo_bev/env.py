@@ -130,6 +130,8 @@ class SumoBEVEnv(gym.Env):
             raise SimulationError(f"{self.scenario.yaml_path}: no route from start edge {start.edge!r} to goal edge {goal.edge!r}")
         self.route, lanes = self.nm.route_centreline(edges)
         self.route_edges = edges
+        self.route_lanes = lanes
+        """Lane used on each normal route edge (the route centre line follows them)."""
         start_pos = start.pos + float(rng.uniform(-start.jitter, start.jitter))
         goal_pos = goal.pos + float(rng.uniform(-goal.jitter, goal.jitter))
         lane_id = lanes[0]
