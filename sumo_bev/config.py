@@ -94,10 +94,11 @@ def from_dict(cls, data: dict, where: str = ""):
         name = ".".join(p for p in (where, str(unknown[0])) if p)
         raise ConfigError(f"unknown field '{name}' (known: {', '.join(sorted(fields))})")
     presets = getattr(cls, "PRESETS", None)
-    if presets is not None and "preset" in data:
-        name = data["preset"]
+    key = getattr(cls, "PRESET_FIELD", "preset")   # the field that names the preset
+    if presets is not None and key in data:
+        name = data[key]
         if name not in presets:
-            where_p = ".".join(p for p in (where, "preset") if p)
+            where_p = ".".join(p for p in (where, key) if p)
             raise ConfigError(f"{where_p}: unknown preset {name!r}: choose one of {', '.join(presets)}")
         data = {**presets[name], **data}
     missing = [n for n, f in fields.items() if f.init and n not in data

@@ -26,10 +26,10 @@ def load_vae(path, device="cpu"):
     """(MultiHeadVAE in eval mode, VAEConfig) of a checkpoint (checks format and channel spec)."""
     from sumo_bev.config import from_dict
     from training.models import MultiHeadVAE
-    from training.vae import VAEConfig, load_checkpoint
+    from training.vae import VAEConfig, load_checkpoint, stored_config
 
     ck = load_checkpoint(path, map_location=device)
-    cfg = from_dict(VAEConfig, ck["config"], str(path))
+    cfg = from_dict(VAEConfig, stored_config(ck["config"]), str(path))
     c, h, w = ck["input_shape"]
     model = MultiHeadVAE(tuple(cfg.heads), c, cfg.latent_dim, cfg.channels, h, w)
     model.load_state_dict(ck["model"])

@@ -43,7 +43,7 @@ class FrozenRepresentation:
 
     def __init__(self, checkpoint, use_hazard: bool = True, device: str = "cpu", hazard_scale: float | None = None):
         from training.models import MultiHeadVAE
-        from training.vae import VAEConfig, load_checkpoint
+        from training.vae import VAEConfig, load_checkpoint, stored_config
         from sumo_bev.config import from_dict
 
         path = Path(checkpoint)
@@ -55,7 +55,7 @@ class FrozenRepresentation:
             channels.check_spec(ck.get("channel_spec"), str(path))
         except ValueError as e:
             raise ValueError(str(e)) from None
-        cfg = from_dict(VAEConfig, ck["config"], str(path))
+        cfg = from_dict(VAEConfig, stored_config(ck["config"]), str(path))
         c, h, w = ck["input_shape"]
         heads = tuple(cfg.heads) if not isinstance(cfg.heads, str) else tuple(cfg.heads.split(","))
         if use_hazard and "pred" not in heads:

@@ -222,16 +222,18 @@ def kl_per_dim(mu, logvar):
 
 
 def vae_loss(out: dict, targets: dict, weights: dict, rec_likelihood: str = "bce",
-             reduction: str = "sum", kl_weight_scale: float = 1.0):
+             reduction: str = "sum", kl_weight_scale: float = 1.0, pos_weight: dict | None = None):
     """Paper eq. 7. ``targets``: float tensors in [0, 1] ('rec' (N,3,H,W), 'plan'/'pred' (N,1,H,W)).
 
     ``weights`` maps 'rec', 'plan', 'pred', 'kl' to w1..w4. Returns ``(total, terms)``; ``terms``
-    holds the unweighted value of each configured head and 'kl' (detached floats are the
-    caller's business). ``kl_weight_scale`` multiplies w4 (KL warm-up).
+    holds the unweighted NLL of each configured head and 'kl' (detached floats are the
+    caller's business). ``kl_weight_scale`` multiplies w4 (KL warm-up). ``pos_weight`` maps
+    'plan' / 'pred' to a weight of the cross-entropy of that mask's positive pixels in the
+    optimised total (absent or 1 = the plain NLL of eq. 7); ``terms`` always report the plain NLL.
     """
     if reduction not in ("sum", "mean"):
         raise ValueError(f"reduction must be 'sum' or 'mean', got {reduction!r}")
-    terms = {}
+    terms, optimised = {}, {}
     for h in HEADS:
         if h not in out:
             continue
@@ -243,11 +245,21 @@ def vae_loss(out: dict, targets: dict, weights: dict, rec_likelihood: str = "bce
             raise ValueError(f"rec_likelihood must be 'bce' or 'mse', got {rec_likelihood!r}")
         else:
             per = F.binary_cross_entropy_with_logits(logits, y, reduction="none")
-        per_img = per.flatten(1).sum(1) if reduction == "sum" else per.flatten(1).mean(1)
-        terms[h] = per_img.mean()
+        terms[h] = _reduce(per, reduction)
+        pw = (pos_weight or {}).get(h, 1.0) if h != "rec" else 1.0
+        if pw != 1.0:
+            # BCE with the positive pixels weighted: NLL + (w - 1) * y * softplus(-logits)
+            optimised[h] = terms[h] + (pw - 1.0) * _reduce(y * F.softplus(-logits), reduction)
+        else:
+            optimised[h] = terms[h]
     terms["kl"] = kl_per_dim(out["mu"], out["logvar"]).sum()
-    total = sum(weights[k] * v for k, v in terms.items() if k != "kl") + weights["kl"] * kl_weight_scale * terms["kl"]
+    total = sum(weights[k] * v for k, v in optimised.items()) + weights["kl"] * kl_weight_scale * terms["kl"]
     return total, terms
+
+
+def _reduce(per, reduction: str):
+    """Per-pixel values (N, ...) -> batch mean of the per-image sum ('sum') or per-image mean ('mean')."""
+    return (per.flatten(1).sum(1) if reduction == "sum" else per.flatten(1).mean(1)).mean()
 
 
 def count_parameters(module: nn.Module) -> int:

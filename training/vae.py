@@ -12,7 +12,9 @@ command-line flags. The resolved configuration is written to ``OUT/config.yaml``
 A run writes into ``OUT``: ``checkpoint.pt`` (latest; resumable), ``vae.pt`` (final weights),
 ``config.yaml``, ``run.yaml`` (resolved device/precision/loader/split), ``train.csv`` (loss
 terms every ``log_every`` steps), ``val.csv`` (per-head validation loss per epoch),
-``tb/`` (TensorBoard), ``samples/epoch_XXX.png`` (validation frames vs head outputs) and
+``val_curves.png`` (those per-head curves; a warning is printed after an epoch whose plan or
+pred IoU is still ~0), ``tb/`` (TensorBoard), ``samples/epoch_XXX.png`` (validation frames vs
+head outputs) and
 ``summary.json``. Running the same command again with an existing ``checkpoint.pt``
 resumes it (the result equals an uninterrupted run); ``--epochs`` may be raised to extend.
 
@@ -48,9 +50,23 @@ from .models import Encoder, MultiHeadVAE, check_heads, count_parameters, vae_lo
 CKPT_FORMAT = "sumo-bev-vae/1"
 
 
+# Named loss settings (``loss: NAME`` starts from one; fields given beside it still override).
+LOSS_PRESETS: dict[str, dict] = {
+    # Paper eq. 7: weights 1 / 1 / 50 / 50, every term the plain NLL summed over an image's pixels.
+    "paper": {"w_rec": 1.0, "w_plan": 1.0, "w_pred": 50.0, "w_kl": 50.0, "plan_pos_weight": 1.0,
+              "pred_pos_weight": 1.0},
+    # The paper's weights with the positive pixels of the sparse masks up-weighted: the plain plan
+    # NLL is cheapest with an empty mask (0.7 % of the pixels are path), so under "paper" the plan
+    # head predicts nothing for many epochs (README: "VAE loss").
+    "balanced": {"w_rec": 1.0, "w_plan": 1.0, "w_pred": 50.0, "w_kl": 50.0, "plan_pos_weight": 4.0,
+                 "pred_pos_weight": 2.0},
+}
+
+
 @dataclass
 class VAEConfig:
-    """Multi-head VAE training. Defaults are the paper profile (ResNet-18 width 64, for a GPU)."""
+    """Multi-head VAE training. Defaults are the paper profile (ResNet-18 width 64, for a GPU)
+    with the ``balanced`` loss (``loss: paper`` gives the paper's eq. 7 exactly)."""
 
     profile: str = "paper"
     """Which profile the values came from ('paper' or 'cpu'); informational."""
@@ -62,6 +78,8 @@ class VAEConfig:
     """Size of the latent z (paper: 20)."""
     channels: int = 64
     """Base width c of the ResNet-18 encoder (stages c, 2c, 4c, 8c; 64 = paper, feature 512-d) and of the mirrored decoders."""
+    loss: str = "balanced"
+    """Loss preset the loss fields below start from: 'balanced' (default) or 'paper' (eq. 7 exactly)."""
     w_rec: float = 1.0
     """w1: weight of the RGB reconstruction term."""
     w_plan: float = 1.0
@@ -74,6 +92,10 @@ class VAEConfig:
     """RGB likelihood: 'bce' (Bernoulli cross-entropy on [0, 1] targets) or 'mse' (Gaussian, squared error)."""
     reduction: str = "sum"
     """'sum': each term summed over an image's pixels (its NLL), averaged over the batch; 'mean': averaged over pixels too."""
+    plan_pos_weight: float = 4.0
+    """Weight of the positive (path) pixels in the plan cross-entropy (1 = the paper's plain NLL)."""
+    pred_pos_weight: float = 2.0
+    """Weight of the positive (occupied) pixels in the pred cross-entropy (1 = the paper's plain NLL)."""
     kl_warmup_steps: int = 0
     """Steps over which the KL weight ramps linearly from 0 to w_kl (0 = constant)."""
     batch_size: int = 64
@@ -129,10 +151,14 @@ class VAEConfig:
     progress: bool = True
     """Show tqdm progress bars."""
 
+    PRESETS = LOSS_PRESETS     # (class attributes, not fields: from_dict starts from PRESETS[loss])
+    PRESET_FIELD = "loss"
+
     def validate(self, where=""):
         def need(cond, name, msg):
             if not cond:
                 raise ConfigError(f"{where + '.' if where else ''}{name}: {msg}")
+        need(self.loss in LOSS_PRESETS, "loss", f"unknown preset {self.loss!r}: choose one of {', '.join(LOSS_PRESETS)}")
         try:
             check_heads(self.heads)
         except ValueError as e:
@@ -144,6 +170,8 @@ class VAEConfig:
                   "checkpoint_minutes"):
             need(getattr(self, n) >= 0, n, "must be >= 0")
         need(self.lr > 0, "lr", "must be > 0")
+        for n in ("plan_pos_weight", "pred_pos_weight"):
+            need(math.isfinite(getattr(self, n)) and getattr(self, n) > 0, n, "must be a finite number > 0")
         need(self.lr_schedule in ("constant", "cosine"), "lr_schedule", f"must be 'constant' or 'cosine', got {self.lr_schedule!r}")
         need(0.0 <= self.lr_min_ratio <= 1.0, "lr_min_ratio", "must be in [0, 1]")
         need(self.rec_likelihood in ("bce", "mse"), "rec_likelihood", f"must be 'bce' or 'mse', got {self.rec_likelihood!r}")
@@ -252,6 +280,10 @@ def _weights(cfg: VAEConfig) -> dict:
     return {"rec": cfg.w_rec, "plan": cfg.w_plan, "pred": cfg.w_pred, "kl": cfg.w_kl}
 
 
+def _pos_weights(cfg: VAEConfig) -> dict:
+    return {"plan": cfg.plan_pos_weight, "pred": cfg.pred_pos_weight}
+
+
 def _lr_at(cfg: VAEConfig, step: int, total_steps: int) -> float:
     if cfg.lr_schedule == "constant" or total_steps <= 1:
         return cfg.lr
@@ -286,6 +318,8 @@ def _set_rng_state(st: dict):
     random.setstate((py[0], tuple(py[1]), py[2]))
 
 
+EMPTY_HEAD_IOU = 0.01   # a mask head below this validation IoU predicts (almost) nothing: warned after each epoch
+
 save_atomic = torch_save  # torch.save to a temp file, fsync, os.replace (sumo_bev.atomic)
 
 
@@ -317,7 +351,7 @@ def load_encoder(path, device="cpu"):
     """
     device = torch.device(device) if not isinstance(device, torch.device) else device
     ck = load_checkpoint(path, map_location=device)
-    cfg = from_dict(VAEConfig, ck["config"], str(path))
+    cfg = from_dict(VAEConfig, stored_config(ck["config"]), str(path))
     c, h, w = ck["input_shape"]
     enc = Encoder(c, cfg.latent_dim, cfg.channels, h, w)
     prefix = "encoder."
@@ -384,7 +418,7 @@ class _Run:
         with _autocast(self.device, self.bf16):
             out = self.model(x)
         loss, terms = vae_loss(out, targets, self.weights, self.cfg.rec_likelihood, self.cfg.reduction,
-                               _kl_scale(self.cfg, step))
+                               _kl_scale(self.cfg, step), _pos_weights(self.cfg))
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.grad_clip > 0:
@@ -405,7 +439,8 @@ class _Run:
             x, targets = self.tensors(batch)
             with _autocast(self.device, self.bf16):
                 out = self.model(x, sample=False)
-            loss, terms = vae_loss(out, targets, self.weights, self.cfg.rec_likelihood, self.cfg.reduction)
+            loss, terms = vae_loss(out, targets, self.weights, self.cfg.rec_likelihood, self.cfg.reduction,
+                                   pos_weight=_pos_weights(self.cfg))
             m = len(x)
             sums["loss"] = sums.get("loss", 0.0) + float(loss) * m
             for k, v in terms.items():
@@ -426,7 +461,15 @@ class _Run:
         return res
 
 
+def stored_config(ck_cfg: dict) -> dict:
+    """A checkpoint's config dict; one written before loss presets existed was trained with the paper loss."""
+    if "loss" in ck_cfg:
+        return ck_cfg
+    return {**LOSS_PRESETS["paper"], **ck_cfg, "loss": "paper"}
+
+
 def _check_resume_config(ck_cfg: dict, cfg: VAEConfig, path: Path):
+    ck_cfg = stored_config(ck_cfg)
     new = to_dict(cfg)
     defaults = to_dict(VAEConfig())          # a field newer than the checkpoint counts as its default
     diff = [k for k in new if k not in RESUMABLE_CHANGES and ck_cfg.get(k, defaults[k]) != new[k]]
@@ -625,6 +668,11 @@ def _train(cfg: VAEConfig, out: Path, ck, ck_path: Path, device: torch.device, _
                     if k not in ("epoch", "step"):
                         tb.add_scalar(f"val/{k}", v, step)
                 history[str(done_epoch)] = {k: float(v) for k, v in res.items()}
+                for h in ("plan", "pred"):
+                    if res.get(f"{h}_iou", 1.0) < EMPTY_HEAD_IOU:
+                        print(f"warning: {out}: {h} head validation IoU {res[f'{h}_iou']:.3f} after epoch {done_epoch + 1}: "
+                              f"it still predicts an (almost) empty mask", file=sys.stderr, flush=True)
+                save_val_curves(history, heads, out / "val_curves.png")
                 if cfg.progress:
                     print(f"epoch {done_epoch + 1}: val " + " ".join(
                         f"{k}={res[k]:.4g}" for k in ["loss"] + term_names + [c for c in val_cols if c.endswith("_iou")]
@@ -646,6 +694,35 @@ def _train(cfg: VAEConfig, out: Path, ck, ck_path: Path, device: torch.device, _
                "val": last_val, "out": str(out)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def save_val_curves(history: dict, heads, path: Path):
+    """PNG of the validation curves per epoch: each head's NLL (nats per image) and the plan/pred IoU."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    epochs = sorted(int(e) for e in history)
+    rows = [history[str(e)] for e in epochs]
+    x = [e + 1 for e in epochs]
+    masks = [h for h in ("plan", "pred") if h in heads]
+    fig, axes = plt.subplots(1, 2 if masks else 1, figsize=(10 if masks else 5, 3.6), squeeze=False)
+    ax = axes[0, 0]
+    for k in list(heads) + ["kl"]:
+        ax.plot(x, [r[k] for r in rows], marker="o", label=k)
+    ax.set(xlabel="epoch", ylabel="validation NLL / KL (nats per image)", yscale="log", title="loss terms")
+    ax.legend()
+    if masks:
+        ax = axes[0, 1]
+        for h in masks:
+            ax.plot(x, [r[f"{h}_iou"] for r in rows], marker="o", label=f"{h} IoU")
+        ax.set(xlabel="epoch", ylabel="validation IoU (logit > 0)", ylim=(0, 1), title="mask heads")
+        ax.legend()
+    for a in axes[0]:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    with replacing(path) as tmp:
+        fig.savefig(tmp, dpi=90)
+    plt.close(fig)
 
 
 def save_samples(run: _Run, samples: dict, path: Path, title: str = ""):
