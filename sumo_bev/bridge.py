@@ -15,7 +15,7 @@ from .atomic import write_text
 from .config import EnvConfig
 from .geometry import centre_from_front, front_from_centre, sumo_angle_from_yaw, yaw_from_sumo_angle
 from .raster import Boxes
-from .scenario import Scenario, cache_dir, sumo_binary
+from .scenario import Scenario, cache_subdir, sumo_binary
 from .traffic import vtypes_xml
 
 EGO_ID = "ego"
@@ -37,7 +37,7 @@ class SumoBridge:
         self.cfg = cfg
         xml = "<additional>\n" + vtypes_xml(cfg.traffic, "    ", cfg.ego.length_m, cfg.ego.width_m) + "\n</additional>\n"
         key = hashlib.sha1(xml.encode()).hexdigest()[:12]
-        self.vtypes_file = cache_dir() / "vtypes" / f"vtypes-{key}.add.xml"
+        self.vtypes_file = cache_subdir("vtypes") / f"vtypes-{key}.add.xml"
         if not (self.vtypes_file.is_file() and self.vtypes_file.read_text() == xml):
             write_text(self.vtypes_file, xml)
         self._sizes: dict[str, tuple[float, float]] = {}

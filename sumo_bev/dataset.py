@@ -7,17 +7,13 @@ frame: the 11-channel BEV, its RGB composite, the route mask, the plan mask (the
 actual next 2 s) and the pred mask (the actual next 2 s of the other vehicles present in
 the frame), all in that frame's ego frame, plus metadata.
 
-Storage (format ``sumo-bev-dataset/1``): a directory with HDF5 shards and ``manifest.json``.
-Each shard is written by one worker, holds whole episodes, and is published by an atomic
-rename; the manifest (rewritten atomically) lists only complete shards. A build killed at
-any point leaves a valid dataset; re-running the same command resumes without duplicating
-frames (shard i always holds the same episodes).
-
-Shard datasets (first axis = frame, chunked, lzf, fletcher32 checksums): bev (N,11,H,W) u8, rgb (N,3,H,W) u8,
-route / plan / pred (N,H,W) u8 (0..255), episode (N,) i64 (global id), step (N,) i32,
-seed (N,) i64, scenario (N,) i16 (index into attr "scenarios"), vehicles (N,) i16,
-speed (N,) f32 (m/s), pose (N,3) f32 (world x, y m, yaw rad). Attrs: complete, frames,
-channel_spec, scenarios (JSON).
+Storage: the format ``sumo-bev-dataset/1`` of :mod:`sumo_bev.dataset_format` (HDF5 shards and
+``manifest.json``). Each shard is written by one worker, holds whole episodes, and is published
+by an atomic rename; the manifest (rewritten atomically) lists only complete shards. A build
+killed at any point leaves a valid dataset; re-running the same command resumes without
+duplicating frames (shard i always holds the same episodes). Scenarios are identified by name
+and a hash of their sources, so a resume may spell them differently (name, relative or
+absolute path).
 
 CLI::
 
@@ -37,17 +33,12 @@ from pathlib import Path
 import numpy as np
 
 from . import channels
-from .atomic import replacing, write_json
+from .atomic import replacing
 from .config import BEVConfig, ConfigError, EnvConfig, SimConfig, TrafficConfig, from_dict, load_yaml, to_dict, write_yaml
+from .dataset_format import (COMPRESSIONS, FORMAT, MANIFEST, DatasetError, check_dataset, load_manifest,  # noqa: F401
+                             new_manifest, open_shard, read_rows, read_shard_entry, shard_name, verify_shard, write_manifest,
+                             write_shard)
 from .raster import Boxes
-
-FORMAT = "sumo-bev-dataset/1"
-MANIFEST = "manifest.json"
-
-
-class DatasetError(ValueError):
-    """A dataset directory, manifest or shard is missing or invalid; the message names it."""
-
 
 @dataclass
 class DatasetConfig:
@@ -91,7 +82,7 @@ class DatasetConfig:
         need(self.frame_every >= 1, "frame_every", "must be >= 1")
         need(self.future_s > 0 and self.future_stride >= 1, "future_s/future_stride", "must be positive")
         need(self.episode_s > self.future_s, "episode_s", "must exceed future_s")
-        need(self.compression in ("lzf", "gzip", "none"), "compression", "must be lzf, gzip or none")
+        need(self.compression in COMPRESSIONS, "compression", f"must be one of {', '.join(COMPRESSIONS)}")
 
     def env_config(self) -> EnvConfig:
         return EnvConfig(bev=self.bev, traffic=TrafficConfig(vehicles=self.vehicles, aggressive=self.aggressive,
@@ -223,10 +214,6 @@ class EpisodeRunner:
 # --------------------------------------------------------------------------------------
 
 
-def shard_name(i: int) -> str:
-    return f"shard-{i:05d}.h5"
-
-
 def shard_scenario(cfg: DatasetConfig, i: int) -> str:
     return cfg.scenarios[i % len(cfg.scenarios)]
 
@@ -261,101 +248,65 @@ def build_shard(cfg_dict: dict, index: int, out_dir: str) -> dict:
             cols["speed"].append(rec.speed[t])
             cols["pose"].append(rec.ego[t])
             n += 1
-        episodes.append({"episode": gid, "seed": seed, "scenario": scen, "frames": n})
-    N = len(cols["episode"])
-    H, W = cfg.bev.height, cfg.bev.width
-    shapes = {"bev": (len(channels.CHANNELS), H, W), "rgb": (3, H, W), "route": (H, W), "plan": (H, W), "pred": (H, W)}
-    dtypes = {"episode": np.int64, "step": np.int32, "seed": np.int64, "vehicles": np.int16, "speed": np.float32, "pose": np.float32}
-    final = Path(out_dir) / shard_name(index)
-    comp = None if cfg.compression == "none" else cfg.compression
-    with replacing(final) as tmp, h5py.File(tmp, "w") as f:
-        for k, shape in shapes.items():
-            data = np.stack(cols[k]) if N else np.zeros((0, *shape), np.uint8)
-            f.create_dataset(k, data=data, chunks=(max(1, min(64, N)), *shape) if N else None, compression=comp if N else None,
-                             fletcher32=bool(N))  # per-chunk checksums: a damaged shard fails to read, never decodes silently
-        for k, dt in dtypes.items():
-            data = np.asarray(cols[k], dtype=dt) if N else np.zeros((0, 3) if k == "pose" else (0,), dt)
-            f.create_dataset(k, data=data)
-        f.create_dataset("scenario", data=np.zeros(N, np.int16))
-        f.attrs["scenarios"] = json.dumps([scen])
-        f.attrs["channel_spec"] = json.dumps(channels.spec())
-        f.attrs["frames"] = N
-        f.attrs["shard"] = index
-        f.attrs["complete"] = True
-    return {"file": final.name, "index": index, "frames": N, "scenario": scen, "episodes": episodes}
-
-
-def read_shard_entry(path: Path) -> dict | None:
-    """Manifest entry of a complete shard file (None if absent or incomplete)."""
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as f:
-            if not bool(f.attrs.get("complete", False)):
-                return None
-            ep = f["episode"][:]
-            seeds = f["seed"][:]
-            scen = json.loads(f.attrs["scenarios"])[0]
-            index = int(f.attrs["shard"])
-            eps = []
-            for gid in sorted(set(ep.tolist())):
-                m = ep == gid
-                eps.append({"episode": int(gid), "seed": int(seeds[m][0]), "scenario": scen, "frames": int(m.sum())})
-            return {"file": path.name, "index": index, "frames": int(f.attrs["frames"]), "scenario": scen, "episodes": eps}
-    except Exception:
-        return None
+        episodes.append({"episode": gid, "seed": seed, "frames": n})
+    return write_shard(Path(out_dir) / shard_name(index), cols, height=cfg.bev.height, width=cfg.bev.width,
+                       index=index, scenario=runner.scenario.name, episodes=episodes, compression=cfg.compression)
 
 
 # --------------------------------------------------------------------------------------
-# Manifest and build
+# Build
 # --------------------------------------------------------------------------------------
-
-
-def load_manifest(path) -> dict:
-    """The manifest of a dataset directory (or of the directory holding a manifest file)."""
-    p = Path(path)
-    mp = p / MANIFEST if p.is_dir() or not p.suffix else p
-    if not mp.is_file():
-        raise DatasetError(f"no dataset at {p}: {mp.name} not found")
-    try:
-        man = json.loads(mp.read_text())
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{mp}: corrupt manifest ({e})") from None
-    if man.get("format") != FORMAT:
-        raise DatasetError(f"{mp}: format {man.get('format')!r} is not {FORMAT!r}")
-    try:
-        channels.check_spec(man.get("channel_spec"), str(mp))
-    except ValueError as e:
-        raise DatasetError(str(e)) from None
-    return man
 
 
 def _comparable(cfg_dict: dict) -> dict:
-    d = dict(cfg_dict)
-    d.pop("frames", None)
-    return d
+    """The config fields a resume must match: all but the frame target and the scenarios' spelling."""
+    return {k: v for k, v in cfg_dict.items() if k not in ("frames", "scenarios")}
+
+
+def _scenarios(cfg: DatasetConfig) -> tuple[list[str], list[dict]]:
+    """(spellings the workers load: shipped names or absolute YAML paths, identities), checked before anything is written."""
+    from .scenario import available, identity, resolve
+
+    names = available()
+    spelled = [s if s in names else str(resolve(s)) for s in cfg.scenarios]
+    return spelled, [identity(s) for s in spelled]
 
 
 def build(out_dir, cfg: DatasetConfig, workers: int | None = None, executor: str = "local", address: str | None = None,
           progress: bool = True, max_shards: int | None = None) -> dict:
     """Build (or resume) the dataset in `out_dir` until it holds at least `cfg.frames` frames.
 
-    max_shards: build exactly that many new shards instead, whatever the frame target (tests, partial runs).
+    workers: processes (None = CPU cores). max_shards: build exactly that many new shards instead,
+    whatever the frame target (tests, partial runs). Every input is checked before anything is written.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if workers is not None and int(workers) < 1:
+        raise DatasetError(f"workers must be >= 1 (or left out for one per CPU core), got {workers}")
+    if executor not in ("local", "ray"):
+        raise DatasetError(f"executor must be 'local' or 'ray', got {executor!r}")
+    if out.exists() and not out.is_dir():
+        raise DatasetError(f"{out}: the output path exists and is not a directory")
+    spelled, ids = _scenarios(cfg)
+    cfg = from_dict(DatasetConfig, {**to_dict(cfg), "scenarios": spelled})
     cfg_dict = to_dict(cfg)
     mp = out / MANIFEST
     if mp.is_file():
         man = load_manifest(out)
-        diff = [k for k in _comparable(cfg_dict) if _comparable(man["config"]).get(k) != cfg_dict[k]]
+        old = man.get("config") if isinstance(man.get("config"), dict) else {}
+        diff = [k for k in _comparable(cfg_dict) if _comparable(old).get(k) != cfg_dict[k]]
+        old_ids = man.get("scenario_ids")
+        if old_ids is None:  # written before scenario identities: compare the spelling
+            old_ids = ids if old.get("scenarios") == spelled else None
+        if old_ids != ids:
+            diff.insert(0, "scenarios")
         if diff:
             raise DatasetError(f"{mp}: the dataset was built with a different config (fields: {', '.join(diff)}); "
                                f"use another output directory or the same settings")
     else:
-        man = {"format": FORMAT, "channel_spec": channels.spec(), "config": cfg_dict, "shards": [], "frames": 0}
-    man["config"] = cfg_dict
+        man = new_manifest(cfg_dict)
+    man["config"], man["scenario_ids"] = cfg_dict, ids
     done = {s["index"] for s in man["shards"]}
+    out.mkdir(parents=True, exist_ok=True)
     # adopt complete shard files written after the last manifest update (e.g. killed parent)
     for p in sorted(out.glob("shard-*.h5")):
         try:
@@ -369,9 +320,7 @@ def build(out_dir, cfg: DatasetConfig, workers: int | None = None, executor: str
                 done.add(idx)
     for p in out.glob(".shard-*.tmp.h5"):  # partial writes of killed workers
         p.unlink(missing_ok=True)
-    man["shards"].sort(key=lambda s: s["index"])
-    man["frames"] = int(sum(s["frames"] for s in man["shards"]))
-    write_json(mp, man)
+    write_manifest(out, man)
     write_yaml(cfg, out / "config.yaml")
     if man["frames"] >= cfg.frames and max_shards is None:
         return man
@@ -400,10 +349,8 @@ def build(out_dir, cfg: DatasetConfig, workers: int | None = None, executor: str
     def on_done(entry):
         nonlocal new, per_shard
         man["shards"].append(entry)
-        man["shards"].sort(key=lambda s: s["index"])
-        man["frames"] = int(sum(s["frames"] for s in man["shards"]))
         done.add(entry["index"])
-        write_json(mp, man)
+        write_manifest(out, man)
         new += 1
         per_shard = man["frames"] / len(man["shards"])
         if bar is not None:
@@ -418,10 +365,8 @@ def build(out_dir, cfg: DatasetConfig, workers: int | None = None, executor: str
     try:
         if executor == "local":
             _run_local(cfg_dict, out, workers, todo, enough, on_done)
-        elif executor == "ray":
-            _run_ray(cfg_dict, out, workers, todo, enough, on_done, address)
         else:
-            raise DatasetError(f"executor must be 'local' or 'ray', got {executor!r}")
+            _run_ray(cfg_dict, out, workers, todo, enough, on_done, address)
     finally:
         if bar is not None:
             bar.close()
@@ -453,8 +398,12 @@ def _run_local(cfg_dict, out, workers, todo, enough, on_done):
         return
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+    from .procs import exit_with_parent
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=exit_with_parent,
+                             initargs=(os.getpid(),)) as ex:
         running = set()
         while True:
             while len(running) < workers and not enough(len(running)):
@@ -463,7 +412,11 @@ def _run_local(cfg_dict, out, workers, todo, enough, on_done):
                 break
             finished, running = wait(running, return_when=FIRST_COMPLETED)
             for fut in finished:
-                on_done(fut.result())
+                try:
+                    on_done(fut.result())
+                except BrokenProcessPool:
+                    raise DatasetError(f"{out}: a worker process died while building a shard (killed, or out of "
+                                       f"memory?); run the same command again to resume") from None
 
 
 def _run_ray(cfg_dict, out, workers, todo, enough, on_done, address):
@@ -499,25 +452,14 @@ def _run_ray(cfg_dict, out, workers, todo, enough, on_done, address):
 # --------------------------------------------------------------------------------------
 
 
-def open_shard(root: Path, entry: dict):
-    import h5py
-
-    p = root / entry["file"]
-    try:
-        f = h5py.File(p, "r")
-        if not bool(f.attrs.get("complete", False)):
-            raise DatasetError(f"{p}: shard is incomplete")
-        return f
-    except DatasetError:
-        raise
-    except Exception as e:
-        raise DatasetError(f"{p}: cannot read shard ({e})") from None
-
-
 def inspect(path, png: str | None = None, samples: int = 8, seed: int = 0) -> dict:
-    """Counts and per-channel statistics of a dataset; writes a PNG grid of random samples."""
+    """Counts and per-channel statistics of a dataset; writes a PNG grid of random samples.
+
+    Checks what the training reader checks (``dataset_format.check_dataset``) and reads every
+    frame, so a damaged chunk is reported here (DatasetError naming the shard) and not in training.
+    """
     root = Path(path)
-    man = load_manifest(root)
+    man, checked = check_dataset(root)
     rng = np.random.default_rng(seed)
     n_ch = len(channels.CHANNELS)
     sums = np.zeros(n_ch)
@@ -525,24 +467,27 @@ def inspect(path, png: str | None = None, samples: int = 8, seed: int = 0) -> di
     mask_cover = {"plan": 0.0, "pred": 0.0, "route": 0.0}
     frames, scen_counts, speed = 0, {}, []
     picks = []
-    for entry in man["shards"]:
-        with open_shard(root, entry) as f:
-            n = int(f.attrs["frames"])
-            if n == 0:
-                continue
+    for entry, shard in zip(man["shards"], checked):
+        n = shard.frames
+        if n == 0:
+            continue
+        with open_shard(shard.path) as f:
+            verify_shard(f, shard.path)
             idx = np.sort(rng.choice(n, size=min(n, 64), replace=False))
-            bev = f["bev"][idx]
+            bev = read_rows(f, shard.path, "bev", idx)
             sums += bev.reshape(len(idx), n_ch, -1).mean(axis=(0, 2)) * len(idx)
             nonzero += (bev > 0).reshape(len(idx), n_ch, -1).mean(axis=(0, 2)) * len(idx)
             for k in mask_cover:
-                mask_cover[k] += float((f[k][idx] > 0).mean()) * len(idx)
+                mask_cover[k] += float((read_rows(f, shard.path, k, idx) > 0).mean()) * len(idx)
             frames += len(idx)
             scen_counts[entry["scenario"]] = scen_counts.get(entry["scenario"], 0) + n
-            speed.append(f["speed"][:])
+            speed.append(read_rows(f, shard.path, "speed"))
             picks.extend((entry, int(i)) for i in idx[:samples])
     stats = {
         "frames": int(man["frames"]), "shards": len(man["shards"]),
-        "episodes": int(sum(len(s["episodes"]) for s in man["shards"])), "frames_by_scenario": scen_counts,
+        "episodes": int(sum(len(s["episodes"]) for s in man["shards"])),
+        "episodes_without_frames": int(sum(e["frames"] == 0 for s in man["shards"] for e in s["episodes"])),
+        "frames_by_scenario": scen_counts,
         "channel_mean": {c: float(sums[i] / max(frames, 1)) for i, c in enumerate(channels.CHANNELS)},
         "channel_nonzero_share": {c: float(nonzero[i] / max(frames, 1)) for i, c in enumerate(channels.CHANNELS)},
         "mask_cover_share": {k: v / max(frames, 1) for k, v in mask_cover.items()},
@@ -564,8 +509,8 @@ def _sample_grid(root: Path, picks, png):
     names = list(channels.CHANNELS) + ["rgb", "plan", "pred"]
     fig, axes = plt.subplots(len(picks), len(names), figsize=(len(names) * 1.3, len(picks) * 1.4), squeeze=False)
     for r, (entry, i) in enumerate(picks):
-        with open_shard(root, entry) as f:
-            bev, rgb, plan, pred = f["bev"][i], f["rgb"][i], f["plan"][i], f["pred"][i]
+        with open_shard(root / entry["file"]) as f:
+            bev, rgb, plan, pred = (read_rows(f, root / entry["file"], k, i) for k in ("bev", "rgb", "plan", "pred"))
             step = int(f["step"][i])
         imgs = list(bev) + [rgb.transpose(1, 2, 0), plan, pred]
         for c, (name, img) in enumerate(zip(names, imgs)):
@@ -606,6 +551,9 @@ def main(argv=None) -> int:
     i.add_argument("path")
     i.add_argument("--png", default=None, help="PNG path (default PATH/samples.png)")
     a = ap.parse_args(argv)
+    from .bridge import SimulationError
+    from .scenario import ScenarioError
+
     try:
         if a.cmd == "build":
             data = load_yaml(a.config) if a.config else {}
@@ -621,7 +569,7 @@ def main(argv=None) -> int:
         else:
             png = a.png or str(Path(a.path) / "samples.png")
             print(json.dumps(inspect(a.path, png), indent=1))
-    except (DatasetError, ConfigError) as e:
+    except (DatasetError, ConfigError, ScenarioError, SimulationError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

@@ -121,7 +121,27 @@ def sumo_env() -> dict:
 
 
 def cache_dir() -> Path:
-    return Path(os.environ.get("SUMO_BEV_CACHE", Path.home() / ".cache" / "sumo-bev"))
+    """``$SUMO_BEV_CACHE`` (default ``~/.cache/sumo-bev``); an empty value is refused, not the current directory."""
+    v = os.environ.get("SUMO_BEV_CACHE")
+    if v is None:
+        return Path.home() / ".cache" / "sumo-bev"
+    if not v.strip():
+        raise ScenarioError("SUMO_BEV_CACHE is set but empty: set it to a writable directory or unset it "
+                            "(default ~/.cache/sumo-bev)")
+    return Path(v)
+
+
+def cache_subdir(name: str) -> Path:
+    """A writable folder ``name`` inside the cache, created if needed; ScenarioError names SUMO_BEV_CACHE otherwise."""
+    d = cache_dir() / name
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = Path(tempfile.mkstemp(prefix=".probe-", dir=d)[1])
+        probe.unlink()
+    except OSError as e:
+        raise ScenarioError(f"cache folder {d} is not a writable directory ({e.strerror or e}): set SUMO_BEV_CACHE "
+                            f"to a writable directory") from None
+    return d
 
 
 def available() -> dict[str, Path]:
@@ -159,47 +179,92 @@ def _hash_key(parts: list[bytes]) -> str:
     return h.hexdigest()[:12]
 
 
-def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
-    """The built .net.xml of a scenario (netconvert once, cached, deterministic)."""
+def _sources(spec: ScenarioSpec, yaml_path: Path) -> dict[str, Path]:
+    """The network source files a scenario names (net_file, or nodes/edges/connections/tls), checked to exist."""
     ns = spec.net
     if ns.net_file is not None:
-        p = _source(yaml_path, ns.net_file, "net_file")
-        return p
+        return {"net_file": _source(yaml_path, ns.net_file, "net_file")}
     if ns.nodes is None or ns.edges is None:
         raise ScenarioError(f"{yaml_path}: net needs either 'net_file' or both 'nodes' and 'edges'")
     files = {k: _source(yaml_path, getattr(ns, k), k) for k in ("nodes", "edges", "connections", "tls")}
-    args = ["--offset.disable-normalization", "--no-turnarounds", *ns.netconvert_args]
+    return {k: f for k, f in files.items() if f is not None}
+
+
+def identity(name_or_path) -> dict:
+    """{"name", "sha"}: a scenario's name and a hash of its YAML and network sources.
+
+    The same whichever way the scenario is spelled (shipped name, relative or absolute path);
+    it changes when the YAML or a source file changes. Loads (and checks) the scenario.
+    """
+    sc = load(name_or_path)
+    parts = [sc.yaml_path.read_bytes()]
+    for k, f in sorted(_sources(sc.spec, sc.yaml_path).items()):
+        parts += [k.encode(), f.read_bytes()]
+    return {"name": sc.name, "sha": _hash_key(parts)}
+
+
+def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
+    """The built .net.xml of a scenario (netconvert once, cached, deterministic)."""
+    files = _sources(spec, yaml_path)
+    if "net_file" in files:
+        return files["net_file"]
+    args = ["--offset.disable-normalization", "--no-turnarounds", *spec.net.netconvert_args]
     import sumo
 
-    key = _hash_key([f.read_bytes() for f in files.values() if f is not None]
-                    + [k.encode() for k, f in files.items() if f is not None]
+    key = _hash_key([f.read_bytes() for f in files.values()] + [k.encode() for k in files]
                     + [" ".join(args).encode(), str(getattr(sumo, "__version__", "")).encode()])
-    out_dir = cache_dir() / "nets" / f"{spec.name}-{key}"
+    nets = cache_subdir("nets")
+    out_dir = nets / f"{spec.name}-{key}"
     out = out_dir / f"{spec.name}.net.xml"
-    if out.is_file():
+    if _cached_net_ok(out_dir, out, key):
         return out
     flags = {"nodes": "--node-files", "edges": "--edge-files", "connections": "--connection-files", "tls": "--tllogic-files"}
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}-", dir=out_dir.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}-", dir=nets))
     try:
         cmd = [sumo_binary("netconvert")]
         for k, f in files.items():
-            if f is not None:
-                cmd += [flags[k], str(f)]
+            cmd += [flags[k], str(f)]
         cmd += args + ["--output-file", str(tmp / out.name)]
         r = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env())
         if r.returncode != 0 or not (tmp / out.name).is_file():
             msg = _netconvert_errors(r.stderr + r.stdout) or r.stderr.strip()
             raise ScenarioError(f"{yaml_path}: netconvert failed on the net sources:\n{msg}")
+        (tmp / STAMP).write_text(f"{key} {_file_sha(tmp / out.name)}\n")
+        if out_dir.exists():  # a damaged or stale entry: move it aside, then publish
+            trash = Path(tempfile.mkdtemp(prefix=f".old-{spec.name}-", dir=nets))
+            try:
+                os.replace(out_dir, trash / "entry")
+            except OSError:
+                pass  # somebody else moved it first
+            shutil.rmtree(trash, ignore_errors=True)
         try:
             os.replace(tmp, out_dir)  # atomic publish of the whole folder
         except OSError:
-            if not out.is_file():  # nobody else published it either
+            if not _cached_net_ok(out_dir, out, key):  # nobody else published a good one either
                 raise
+    except OSError as e:
+        raise ScenarioError(f"cannot write the network cache {nets} (SUMO_BEV_CACHE): {e}") from None
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return out
+
+
+STAMP = "net.sha1"
+"""File in a cached net's folder: its cache key and the SHA-1 of the .net.xml, checked on every use."""
+
+
+def _file_sha(p: Path) -> str:
+    return hashlib.sha1(p.read_bytes()).hexdigest()
+
+
+def _cached_net_ok(out_dir: Path, out: Path, key: str) -> bool:
+    """True if the cached net exists, belongs to `key` and is byte-identical to what was built (else rebuild)."""
+    try:
+        k, sha = (out_dir / STAMP).read_text().split()
+        return k == key and out.is_file() and _file_sha(out) == sha
+    except (OSError, ValueError):
+        return False
 
 
 def _netconvert_errors(text: str) -> str:

@@ -1,10 +1,10 @@
 """Reading "sumo-bev-dataset/1" directories for VAE training.
 
-* :class:`BEVDataset` opens a dataset directory: it reads ``manifest.json``, checks the
-  channel spec (``sumo_bev.channels.check_spec``) and every listed shard (readable HDF5,
-  ``complete`` attribute, datasets, shapes, dtypes, frame and episode counts). Any problem
-  raises :class:`DatasetError` naming the directory or file. Only shards listed in the
-  manifest are read.
+* :class:`BEVDataset` opens a dataset directory and checks it with
+  ``sumo_bev.dataset_format.check_dataset`` (the check ``dataset inspect`` runs too): manifest,
+  channel spec and every listed shard (readable HDF5, ``complete`` attribute, datasets,
+  shapes, dtypes, frame and episode counts). Any problem raises :class:`DatasetError`
+  naming the directory or file. Only shards listed in the manifest are read.
 * :func:`split_episodes` splits **by episode**: an episode is in validation when a hash of
   (split seed, episode id) falls below ``val_fraction`` (stable when the dataset grows), so
   no frame of a validation episode is ever trained on. ``fraction`` (1.0 / 0.5 / 0.25: full /
@@ -21,19 +21,17 @@
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import queue
 import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-import h5py
 import numpy as np
 import torch
 
 from sumo_bev import channels as ch
-from sumo_bev.dataset import FORMAT, DatasetError  # one format constant and one error type for readers and writer
+from sumo_bev.dataset_format import DatasetError, check_dataset, open_shard, read_rows
 
 HEAD_KEYS = {"rec": "rgb", "plan": "plan", "pred": "pred"}
 
@@ -57,95 +55,18 @@ class BEVDataset:
 
     def __init__(self, root, keys=("bev", "rgb", "route", "plan", "pred")):
         self.root = Path(root)
-        if not self.root.is_dir():
-            raise DatasetError(f"dataset directory not found: {self.root}")
-        mpath = self.root / "manifest.json"
-        if not mpath.is_file():
-            raise DatasetError(f"{mpath}: no manifest.json, so {self.root} is not a (complete) sumo-bev dataset; "
-                               f"build one with `python -m sumo_bev.dataset`")
-        try:
-            self.manifest = json.loads(mpath.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise DatasetError(f"{mpath}: unreadable manifest: {e}") from None
-        if not isinstance(self.manifest, dict) or self.manifest.get("format") != FORMAT:
-            got = self.manifest.get("format") if isinstance(self.manifest, dict) else type(self.manifest).__name__
-            raise DatasetError(f"{mpath}: format {got!r} is not {FORMAT!r}")
-        try:
-            ch.check_spec(self.manifest.get("channel_spec"), str(mpath))
-        except ValueError as e:
-            raise DatasetError(str(e)) from None
-        self.channel_spec = self.manifest["channel_spec"]
-        entries = self.manifest.get("shards")
-        if not isinstance(entries, list) or not entries:
-            raise DatasetError(f"{mpath}: lists no shards")
         self.keys = tuple(keys)
+        self.manifest, checked = check_dataset(self.root, self.keys)
+        self.channel_spec = self.manifest["channel_spec"]
         self.shards: list[Shard] = []
-        self.height = self.width = None
         offset = 0
-        for entry in entries:
-            self.shards.append(self._check_shard(entry, offset, mpath))
-            offset += self.shards[-1].frames
+        for c in checked:
+            self.shards.append(Shard(c.path, c.frames, offset, c.chunk_rows, c.episode))
+            offset += c.frames
+        self.height, self.width = next((c.height, c.width) for c in checked if c.frames)
         self.frames = offset
         self.episode = np.concatenate([s.episode for s in self.shards])
         self.episodes = np.unique(self.episode)
-
-    def _check_shard(self, entry, offset, mpath) -> Shard:
-        try:
-            path = self.root / entry["file"]
-            n_manifest = int(entry["frames"])
-            eps = entry.get("episodes", [])
-        except (KeyError, TypeError, ValueError) as e:
-            raise DatasetError(f"{mpath}: malformed shard entry {entry!r}: {e}") from None
-        if not path.is_file():
-            raise DatasetError(f"{path}: shard listed in {mpath.name} is missing")
-        try:
-            with h5py.File(path, "r") as f:
-                if not bool(f.attrs.get("complete", False)):
-                    raise DatasetError(f"{path}: shard is not marked complete")
-                spec_attr = f.attrs.get("channel_spec")
-                if spec_attr is not None:
-                    try:
-                        spec = json.loads(spec_attr)
-                    except (TypeError, json.JSONDecodeError) as e:
-                        raise DatasetError(f"{path}: unreadable channel_spec attribute: {e}") from None
-                    try:
-                        ch.check_spec(spec, str(path))
-                    except ValueError as e:
-                        raise DatasetError(str(e)) from None
-                for k in set(self.keys) | {"episode"}:
-                    if k not in f:
-                        raise DatasetError(f"{path}: shard has no dataset '{k}'")
-                n = f["episode"].shape[0]
-                if n != n_manifest:
-                    raise DatasetError(f"{path}: holds {n} frames but {mpath.name} lists {n_manifest}")
-                bev = f["bev"] if "bev" in f else None
-                if bev is None or bev.ndim != 4 or bev.shape[1] != len(ch.CHANNELS):
-                    raise DatasetError(f"{path}: 'bev' has shape {None if bev is None else bev.shape}, "
-                                       f"expected (N, {len(ch.CHANNELS)}, H, W)")
-                h, w = bev.shape[2:]
-                if self.height is None:
-                    self.height, self.width = h, w
-                elif (h, w) != (self.height, self.width):
-                    raise DatasetError(f"{path}: BEV size {h}x{w} differs from the other shards' "
-                                       f"{self.height}x{self.width}")
-                expect = {"bev": (n, len(ch.CHANNELS), h, w), "rgb": (n, 3, h, w), "route": (n, h, w),
-                          "plan": (n, h, w), "pred": (n, h, w)}
-                for k in self.keys:
-                    if k in expect and (f[k].shape != expect[k] or f[k].dtype != np.uint8):
-                        raise DatasetError(f"{path}: '{k}' is {f[k].dtype}{f[k].shape}, expected uint8{expect[k]}")
-                episode = np.asarray(f["episode"][:], dtype=np.int64)
-                chunk_rows = (bev.chunks or (n,))[0]
-        except DatasetError:
-            raise
-        except (OSError, KeyError, ValueError, RuntimeError, TypeError) as e:
-            raise DatasetError(f"{path}: corrupt or unreadable shard: {e}") from None
-        if eps:
-            counts = [int(e["frames"]) for e in eps]
-            ids = [int(e["episode"]) for e in eps]
-            runs = _runs(episode)
-            if [r[0] for r in runs] != ids or [r[2] - r[1] for r in runs] != counts:
-                raise DatasetError(f"{path}: per-frame episode ids do not match the episodes listed in {mpath.name}")
-        return Shard(path, n, offset, max(1, int(chunk_rows)), episode)
 
     def frame_indices(self, episodes) -> np.ndarray:
         """Sorted global frame indices of the given episodes."""
@@ -189,11 +110,7 @@ class _Handles:
     def get(self, path):
         f = self.files.get(path)
         if f is None:
-            try:
-                f = h5py.File(path, "r")
-            except (OSError, ValueError) as e:
-                raise DatasetError(f"{path}: corrupt or unreadable shard: {e}") from None
-            self.files[path] = f
+            f = self.files[path] = open_shard(path)
         return f
 
     def close(self):
@@ -220,22 +137,8 @@ def _read_into(f, path, key, a, b, out, pos):
 
 def _read_rows(f, path, key, a, b, rows):
     """``f[key][a:b]`` (whole chunks), then the given rows (relative to a)."""
-    try:
-        block = f[key][a:b]
-    except (OSError, KeyError, ValueError, RuntimeError, TypeError) as e:
-        raise DatasetError(f"{path}: corrupt or unreadable shard: cannot read {key}[{a}:{b}]: {e}") from None
+    block = read_rows(f, path, key, slice(a, b))
     return block if len(rows) == b - a else block[rows]
-
-
-def _runs(values) -> list[tuple[int, int, int]]:
-    """(value, start, end) of each run of equal consecutive values."""
-    v = np.asarray(values)
-    if len(v) == 0:
-        return []
-    cut = np.flatnonzero(v[1:] != v[:-1]) + 1
-    starts = np.concatenate([[0], cut])
-    ends = np.concatenate([cut, [len(v)]])
-    return [(int(v[s]), int(s), int(e)) for s, e in zip(starts, ends)]
 
 
 def _contiguous(sorted_idx) -> list[tuple[int, int]]:

@@ -3,22 +3,17 @@
 For tests and benchmarks: random but structured frames (a straight multi-lane road, an
 optional crossing road with a signal, an ego in its lane at the BEV's ego reference, other
 vehicles moving along the lanes with motion history, plan/pred footprints of the next 2 s,
-RGB composed with ``sumo_bev.channels.to_rgb``). The layout of the files, datasets, dtypes,
-chunking, attributes and manifest follows the dataset builder's specification exactly.
+RGB composed with ``sumo_bev.channels.to_rgb``). Shards and manifest are written by
+``sumo_bev.dataset_format``, the module the dataset builder writes with.
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-import h5py
 import numpy as np
 
-from sumo_bev.atomic import replacing
-
 from sumo_bev import channels as ch
-
-FORMAT = "sumo-bev-dataset/1"
+from sumo_bev.dataset_format import image_shapes, new_manifest, shard_name, write_manifest, write_shard
 
 
 def _box(img, r0, r1, c0, c1, value=255):
@@ -107,28 +102,30 @@ def synthetic_episode(rng: np.random.Generator, frames: int, height: int = 64, w
         out["pred"].append(pred)
         speeds.append(v_ego * 0.78125 / s / 0.1)
         vehicles.append(n_veh)
-    res = {k: np.stack(v) for k, v in out.items()}
+    shapes = image_shapes(height, width)
+    res = {k: np.stack(v) if v else np.zeros((0, *shapes[k]), np.uint8) for k, v in out.items()}
     res["speed"] = np.asarray(speeds, np.float32)
     res["vehicles"] = np.asarray(vehicles, np.int16)
     return res
 
 
-def write_synthetic_dataset(path, episodes: int = 8, frames_per_episode: int = 48, shards: int = 2,
+def write_synthetic_dataset(path, episodes: int = 8, frames_per_episode: int | list[int] = 48, shards: int = 2,
                             height: int = 64, width: int = 64, seed: int = 0, chunk: int = 64,
                             channel_spec: dict | None = None, scenario: str = "synthetic") -> Path:
     """Write a dataset directory (manifest.json + shard-XXXXX.h5) and return its path.
 
     ``episodes`` are spread over ``shards`` files in order; each episode has
-    ``frames_per_episode`` frames (a shard's frames are stored episode by episode).
+    ``frames_per_episode`` frames, or ``frames_per_episode[e]`` for a list (0 allowed: an
+    episode whose ego never entered); a shard's frames are stored episode by episode.
     ``channel_spec`` overrides the spec written (to test mismatch errors).
     """
     root = Path(path)
     root.mkdir(parents=True, exist_ok=True)
-    spec = ch.spec() if channel_spec is None else channel_spec
-    spec_json = json.dumps(spec)
-    scenarios = [scenario]
     per_shard = np.array_split(np.arange(episodes), max(1, shards))
-    manifest_shards, total = [], 0
+    lengths = [frames_per_episode] * episodes if isinstance(frames_per_episode, int) else list(frames_per_episode)
+    if len(lengths) != episodes:
+        raise ValueError(f"frames_per_episode lists {len(lengths)} episodes, expected {episodes}")
+    man = new_manifest({"synthetic": True, "seed": seed, "bev": {"height": height, "width": width}}, channel_spec)
     for si, eps in enumerate(per_shard):
         if len(eps) == 0:
             continue
@@ -136,33 +133,17 @@ def write_synthetic_dataset(path, episodes: int = 8, frames_per_episode: int = 4
         meta = []
         for e in eps:
             ep_seed = int(np.random.SeedSequence([seed, int(e)]).generate_state(1)[0])
-            d = synthetic_episode(np.random.default_rng(ep_seed), frames_per_episode, height, width)
+            n = int(lengths[e])
+            d = synthetic_episode(np.random.default_rng(ep_seed), n, height, width)
             for k in ("bev", "rgb", "route", "plan", "pred", "speed", "vehicles"):
                 data[k].append(d[k])
-            n = frames_per_episode
             data["episode"].append(np.full(n, int(e), np.int64))
             data["step"].append((np.arange(n) * 2).astype(np.int32))
             data["seed"].append(np.full(n, ep_seed, np.int64))
-            meta.append({"episode": int(e), "seed": ep_seed, "scenario": scenario, "frames": n})
+            meta.append({"episode": int(e), "seed": ep_seed, "frames": n})
         arrays = {k: np.concatenate(v) for k, v in data.items()}
-        n = len(arrays["episode"])
-        arrays["scenario"] = np.zeros(n, np.int16)
-        arrays["pose"] = np.zeros((n, 3), np.float32)
-        name = f"shard-{si:05d}.h5"
-        with replacing(root / name) as tmp, h5py.File(tmp, "w") as f:
-            for k, a in arrays.items():
-                if a.ndim >= 3:
-                    f.create_dataset(k, data=a, chunks=(min(chunk, n),) + a.shape[1:], compression="lzf")
-                else:
-                    f.create_dataset(k, data=a)
-            f.attrs["complete"] = True
-            f.attrs["channel_spec"] = spec_json
-            f.attrs["scenarios"] = json.dumps(scenarios)
-            f.attrs["frames"] = n
-        manifest_shards.append({"file": name, "frames": n, "episodes": meta})
-        total += n
-    manifest = {"format": FORMAT, "channel_spec": spec,
-                "config": {"synthetic": True, "seed": seed, "bev": {"height": height, "width": width}},
-                "shards": manifest_shards, "frames": total}
-    (root / "manifest.json").write_text(json.dumps(manifest, indent=1))
+        arrays["pose"] = np.zeros((len(arrays["episode"]), 3), np.float32)
+        man["shards"].append(write_shard(root / shard_name(si), arrays, height=height, width=width, index=si,
+                                         scenario=scenario, episodes=meta, channel_spec=channel_spec, chunk=chunk))
+    write_manifest(root, man)
     return root

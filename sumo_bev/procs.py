@@ -1,0 +1,24 @@
+"""Worker-process helpers: a worker that outlives its parent exits on its own."""
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+PARENT_POLL_S = 1.0
+"""Seconds between a worker's checks that its parent is still alive."""
+
+
+def exit_with_parent(parent_pid: int) -> None:
+    """Start a daemon thread that ends this process (exit status 1) once `parent_pid` is no longer its parent.
+
+    For pool initializers: a killed parent (kill -9 included) leaves no workers behind; they
+    notice within PARENT_POLL_S seconds, even in the middle of a task.
+    """
+    def watch():
+        while True:
+            if os.getppid() != parent_pid:
+                os._exit(1)
+            time.sleep(PARENT_POLL_S)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
