@@ -132,7 +132,7 @@ def measure_raw(scenario: str, vehicles: int, steps: int, n_blocks: int, seed: i
     from .config import EnvConfig, merge
     from .netmap import NetMap
     from .scenario import load
-    from .traffic import BackgroundTraffic
+    from .traffic import start_traffic
 
     sc = load(scenario)
     cfg = merge(EnvConfig(), {"traffic": {"vehicles": vehicles}, "control": control})
@@ -140,14 +140,9 @@ def measure_raw(scenario: str, vehicles: int, steps: int, n_blocks: int, seed: i
     bridge = SumoBridge(sc, cfg)
     try:
         bridge.start(seed)
-        traffic = BackgroundTraffic(bridge.traci, nm, sc.spec.traffic.entries, sc.spec.traffic.exits, cfg.traffic,
-                                    np.random.default_rng(seed))
-        traffic.fill()
-        bridge.step()
         warmup_s = sc.spec.episode.warmup_s if cfg.sim.warmup_s is None else cfg.sim.warmup_s
-        for _ in range(int(round(warmup_s / cfg.sim.step_length))):
-            traffic.top_up(bridge.vehicle_ids())
-            bridge.step()
+        traffic = start_traffic(bridge, nm, sc.spec.traffic, cfg.traffic, np.random.default_rng(seed), warmup_s,
+                                cfg.sim.step_length)
         ids = bridge.vehicle_ids()
         rates, counts = [], []
         pc = time.perf_counter

@@ -26,6 +26,22 @@ class SimulationError(RuntimeError):
     """SUMO refused a command; the message says which and why."""
 
 
+def sumo_errors(args: list[str], timeout_s: float = 30.0) -> str:
+    """SUMO's own error lines for a command line libsumo refused (libsumo prints them, not raises them).
+
+    Runs the same command as a subprocess (only after a failed start); '' if it gives none.
+    """
+    import subprocess
+
+    from .scenario import error_lines, sumo_env
+
+    try:
+        r = subprocess.run(args + ["--end", "0"], capture_output=True, text=True, env=sumo_env(), timeout=timeout_s)
+    except (OSError, subprocess.TimeoutExpired):
+        return ""
+    return " ".join(line.strip() for line in error_lines(r.stderr + r.stdout).splitlines())
+
+
 class SumoBridge:
     """One libsumo simulation of a scenario."""
 
@@ -71,7 +87,9 @@ class SumoBridge:
                 self.traci.start(args)
         except Exception as e:  # libsumo raises TraCIException / FatalTraCIError
             self.running = False
-            raise SimulationError(f"SUMO failed to start on {self.scenario.net_file}: {e}") from None
+            why = sumo_errors(args) or str(e)
+            raise SimulationError(f"SUMO failed to start on {self.scenario.net_file} (sim.extra_args: "
+                                  f"{list(self.cfg.sim.extra_args)}): {why}") from None
         self.running = True
         _active = self
         self._sizes.clear()

@@ -161,9 +161,15 @@ def write_yaml(obj, path) -> None:
     write_text(path, yaml.safe_dump(data, sort_keys=False))
 
 
-def _need(cond: bool, where: str, name: str, msg: str):
+def need(cond: bool, where: str, name: str, msg: str):
+    """Raise ConfigError '<where>.<name>: <msg>' unless `cond` (the check every config's validate() uses)."""
     if not cond:
         raise ConfigError(f"{where + '.' if where else ''}{name}: {msg}")
+
+
+def checker(where: str):
+    """``need`` with `where` bound: ``need = checker(where); need(cond, name, msg)``."""
+    return lambda cond, name, msg: need(cond, where, name, msg)
 
 
 # --------------------------------------------------------------------------------------
@@ -195,13 +201,13 @@ class BEVConfig:
         return (self.ahead_m + self.behind_m) / self.height
 
     def validate(self, where=""):
-        _need(self.height >= 8 and self.width >= 8, where, "height/width", "must be >= 8 pixels")
-        _need(self.ahead_m > 0 and self.behind_m >= 0 and self.side_m > 0, where, "ahead_m/behind_m/side_m", "extents must be positive")
+        need(self.height >= 8 and self.width >= 8, where, "height/width", "must be >= 8 pixels")
+        need(self.ahead_m > 0 and self.behind_m >= 0 and self.side_m > 0, where, "ahead_m/behind_m/side_m", "extents must be positive")
         mpp_w = 2 * self.side_m / self.width
-        _need(abs(mpp_w - self.metres_per_pixel) < 1e-6 * max(1.0, mpp_w), where, "side_m",
+        need(abs(mpp_w - self.metres_per_pixel) < 1e-6 * max(1.0, mpp_w), where, "side_m",
               f"pixels must be square: (ahead_m+behind_m)/height = {self.metres_per_pixel:.5f} m but 2*side_m/width = {mpp_w:.5f} m")
-        _need(self.history_s >= 0, where, "history_s", "must be >= 0")
-        _need(self.history_stride >= 1, where, "history_stride", "must be >= 1")
+        need(self.history_s >= 0, where, "history_s", "must be >= 0")
+        need(self.history_stride >= 1, where, "history_stride", "must be >= 1")
 
 
 @dataclass
@@ -233,11 +239,11 @@ class EgoConfig:
 
     def validate(self, where=""):
         for n in ("length_m", "width_m", "wheelbase_m", "max_steer_deg", "max_accel", "max_brake", "max_speed"):
-            _need(getattr(self, n) > 0, where, n, "must be > 0")
-        _need(self.coast_decel >= 0, where, "coast_decel", "must be >= 0")
-        _need(0 <= self.initial_speed <= self.max_speed, where, "initial_speed", "must be in [0, max_speed]")
-        _need(len(self.accel_levels) >= 1 and all(-1 <= a <= 1 for a in self.accel_levels), where, "accel_levels", "needs values in [-1, 1]")
-        _need(len(self.steer_levels) >= 1 and all(-1 <= a <= 1 for a in self.steer_levels), where, "steer_levels", "needs values in [-1, 1]")
+            need(getattr(self, n) > 0, where, n, "must be > 0")
+        need(self.coast_decel >= 0, where, "coast_decel", "must be >= 0")
+        need(0 <= self.initial_speed <= self.max_speed, where, "initial_speed", "must be in [0, max_speed]")
+        need(len(self.accel_levels) >= 1 and all(-1 <= a <= 1 for a in self.accel_levels), where, "accel_levels", "needs values in [-1, 1]")
+        need(len(self.steer_levels) >= 1 and all(-1 <= a <= 1 for a in self.steer_levels), where, "steer_levels", "needs values in [-1, 1]")
 
 
 REWARD_PRESETS: dict[str, dict] = {
@@ -292,13 +298,13 @@ class RewardConfig:
     PRESETS = REWARD_PRESETS  # (class attribute, not a field: from_dict starts from PRESETS[preset])
 
     def validate(self, where=""):
-        _need(self.preset in REWARD_PRESETS, where, "preset", f"unknown preset {self.preset!r}: choose one of {', '.join(REWARD_PRESETS)}")
+        need(self.preset in REWARD_PRESETS, where, "preset", f"unknown preset {self.preset!r}: choose one of {', '.join(REWARD_PRESETS)}")
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if isinstance(v, float):
-                _need(math.isfinite(v), where, f.name, f"must be a finite number, got {v!r}")
-        _need(self.target_speed > 0, where, "target_speed", "must be > 0")
-        _need(self.off_route_distance > 0, where, "off_route_distance", "must be > 0")
+                need(math.isfinite(v), where, f.name, f"must be a finite number, got {v!r}")
+        need(self.target_speed > 0, where, "target_speed", "must be > 0")
+        need(self.off_route_distance > 0, where, "off_route_distance", "must be > 0")
 
 
 @dataclass
@@ -315,9 +321,9 @@ class TrafficConfig:
     """Record background vehicles crossing red stop lines (costs ~0.1 ms/step at 100 vehicles)."""
 
     def validate(self, where=""):
-        _need(self.vehicles >= 0, where, "vehicles", f"must be >= 0, got {self.vehicles}")
-        _need(0.0 <= self.aggressive <= 1.0, where, "aggressive", f"must be in [0, 1], got {self.aggressive}")
-        _need(0.0 <= self.ignore_foe_prob <= 1.0, where, "ignore_foe_prob", f"must be in [0, 1], got {self.ignore_foe_prob}")
+        need(self.vehicles >= 0, where, "vehicles", f"must be >= 0, got {self.vehicles}")
+        need(0.0 <= self.aggressive <= 1.0, where, "aggressive", f"must be in [0, 1], got {self.aggressive}")
+        need(0.0 <= self.ignore_foe_prob <= 1.0, where, "ignore_foe_prob", f"must be in [0, 1], got {self.ignore_foe_prob}")
 
 
 @dataclass
@@ -343,10 +349,10 @@ class SimConfig:
     """Extra SUMO command-line options."""
 
     def validate(self, where=""):
-        _need(0 < self.step_length <= 1.0, where, "step_length", "must be in (0, 1] seconds")
-        _need(self.lateral_resolution is None or self.lateral_resolution >= 0, where, "lateral_resolution", "must be >= 0")
-        _need(self.warmup_s is None or 0 <= self.warmup_s < 1e6, where, "warmup_s", "must be in [0, 1e6) seconds")
-        _need(self.episode_length_s is None or 0 < self.episode_length_s < 1e6, where, "episode_length_s",
+        need(0 < self.step_length <= 1.0, where, "step_length", "must be in (0, 1] seconds")
+        need(self.lateral_resolution is None or self.lateral_resolution >= 0, where, "lateral_resolution", "must be >= 0")
+        need(self.warmup_s is None or 0 <= self.warmup_s < 1e6, where, "warmup_s", "must be in [0, 1e6) seconds")
+        need(self.episode_length_s is None or 0 < self.episode_length_s < 1e6, where, "episode_length_s",
               "must be in (0, 1e6) seconds")
 
 
@@ -378,10 +384,10 @@ class EnvConfig:
     terminate_off_road: bool = True
 
     def validate(self, where=""):
-        _need(self.control in ("full", "speed"), where, "control", f"must be 'full' or 'speed', got {self.control!r}")
-        _need(self.goal_tolerance_m > 0, where, "goal_tolerance_m", "must be > 0")
+        need(self.control in ("full", "speed"), where, "control", f"must be 'full' or 'speed', got {self.control!r}")
+        need(self.goal_tolerance_m > 0, where, "goal_tolerance_m", "must be > 0")
         k = self.decision_s / self.sim.step_length
-        _need(self.decision_s > 0 and abs(k - round(k)) < 1e-6 and round(k) >= 1, where, "decision_s",
+        need(self.decision_s > 0 and abs(k - round(k)) < 1e-6 and round(k) >= 1, where, "decision_s",
               f"must be a positive multiple of sim.step_length ({self.sim.step_length} s), got {self.decision_s}")
 
     @property

@@ -34,11 +34,13 @@ import numpy as np
 
 from . import channels
 from .atomic import replacing
-from .config import BEVConfig, ConfigError, EnvConfig, SimConfig, TrafficConfig, from_dict, load_yaml, to_dict, write_yaml
+from .config import (BEVConfig, ConfigError, EnvConfig, SimConfig, TrafficConfig, checker, from_dict, load_yaml, to_dict,
+                     write_yaml)
 from .dataset_format import (COMPRESSIONS, FORMAT, MANIFEST, DatasetError, check_dataset, load_manifest,  # noqa: F401
                              new_manifest, open_shard, read_rows, read_shard_entry, shard_name, verify_shard, write_manifest,
                              write_shard)
 from .raster import Boxes
+from .traffic import NORMAL_DRIVER
 
 @dataclass
 class DatasetConfig:
@@ -71,9 +73,7 @@ class DatasetConfig:
     """h5py compression filter: 'lzf' (fast), 'gzip' or 'none'."""
 
     def validate(self, where=""):
-        def need(c, n, m):
-            if not c:
-                raise ConfigError(f"{where + '.' if where else ''}{n}: {m}")
+        need = checker(where)
         need(len(self.scenarios) > 0, "scenarios", "needs at least one scenario")
         need(self.frames > 0, "frames", "must be > 0")
         need(self.episodes_per_shard > 0, "episodes_per_shard", "must be > 0")
@@ -88,6 +88,10 @@ class DatasetConfig:
         return EnvConfig(bev=self.bev, traffic=TrafficConfig(vehicles=self.vehicles, aggressive=self.aggressive,
                                                              ignore_foe_prob=self.ignore_foe_prob),
                          sim=SimConfig(lateral_resolution=self.lateral_resolution, warmup_s=self.warmup_s))
+
+
+EGO_INSERT_WAIT_STEPS = 600
+"""SUMO steps the builder waits for the ego to enter a full network before giving the episode up (0 frames)."""
 
 
 def episode_seed(base: int, shard: int, j: int) -> int:
@@ -122,10 +126,12 @@ class EpisodeRunner:
         from .netmap import NetMap
         from .raster import BEVRenderer
         from .scenario import load
+        from .traffic import check_capacity
 
         self.cfg = cfg
         self.scenario = load(scenario)
         self.nm = NetMap.load(self.scenario.net_file)
+        check_capacity(self.nm, cfg.vehicles, "vehicles")
         self.env_cfg = cfg.env_config()
         self.bridge = SumoBridge(self.scenario, self.env_cfg)
         self.renderer = BEVRenderer(cfg.bev, self.nm)
@@ -137,18 +143,12 @@ class EpisodeRunner:
     def record(self, seed: int) -> Recording:
         from .bridge import EGO_ID
         from .geometry import centre_from_front, yaw_from_sumo_angle
-        from .traffic import NORMAL, BackgroundTraffic
+        from .traffic import NORMAL, start_traffic
 
         cfg, b = self.cfg, self.bridge
         rng = np.random.default_rng(seed)
         b.start(seed)
-        sp = self.scenario.spec.traffic
-        traffic = BackgroundTraffic(b.traci, self.nm, sp.entries, sp.exits, self.env_cfg.traffic, rng)
-        traffic.fill()
-        b.step()
-        for _ in range(int(round(cfg.warmup_s / self.dt))):
-            traffic.top_up(b.vehicle_ids())
-            b.step()
+        traffic = start_traffic(b, self.nm, self.scenario.spec.traffic, self.env_cfg.traffic, rng, cfg.warmup_s, self.dt)
         route = traffic.route_edges[int(rng.integers(len(traffic.route_edges)))]
         b.traci.route.add("ego_route", route)
         b.traci.vehicle.add(EGO_ID, "ego_route", typeID=NORMAL, depart="now", departLane="best",
@@ -163,7 +163,7 @@ class EpisodeRunner:
             b.step()
             ids = b.vehicle_ids()
             if EGO_ID not in ids:
-                if rec.ego or waited > 600:  # arrived (or never got in)
+                if rec.ego or waited > EGO_INSERT_WAIT_STEPS:  # arrived (or never got in: a 0-frame episode)
                     break
                 waited += 1
                 continue
@@ -185,7 +185,7 @@ class EpisodeRunner:
         if T < H + F + 1:
             return
         route_xy = self.nm.route_centreline(rec.route_edges)[0].points
-        L, W = 4.5, 1.8
+        L, W = NORMAL_DRIVER["length"], NORMAL_DRIVER["width"]  # the ego is a bg_normal vehicle here
         r = self.renderer
         fut = list(range(self.cfg.future_stride, F + 1, self.cfg.future_stride))
         for t in range(H, T - F, self.cfg.frame_every):
@@ -223,8 +223,6 @@ _RUNNERS: dict = {}
 
 def build_shard(cfg_dict: dict, index: int, out_dir: str) -> dict:
     """Simulate and write shard `index` (runs in a worker); returns its manifest entry."""
-    import h5py
-
     cfg = from_dict(DatasetConfig, cfg_dict)
     scen = shard_scenario(cfg, index)
     runner = _RUNNERS.get(scen)
@@ -267,8 +265,14 @@ def _scenarios(cfg: DatasetConfig) -> tuple[list[str], list[dict]]:
     """(spellings the workers load: shipped names or absolute YAML paths, identities), checked before anything is written."""
     from .scenario import available, identity, resolve
 
+    from .netmap import NetMap
+    from .scenario import load
+    from .traffic import check_capacity
+
     names = available()
     spelled = [s if s in names else str(resolve(s)) for s in cfg.scenarios]
+    for s in spelled:
+        check_capacity(NetMap.load(load(s).net_file), cfg.vehicles, "vehicles")
     return spelled, [identity(s) for s in spelled]
 
 

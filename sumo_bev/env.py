@@ -34,7 +34,7 @@ from .geometry import front_from_centre, wrap_angle
 from .netmap import NetMap
 from .raster import BEVRenderer, Boxes
 from .scenario import Scenario, load
-from .traffic import BackgroundTraffic
+from .traffic import check_capacity, start_traffic
 
 
 REWARD_TERMS = ("collision", "speed", "off_route", "steer", "lateral_accel", "red_light", "time", "off_road", "goal")
@@ -85,11 +85,12 @@ class SumoBEVEnv(gym.Env):
         self._ages = list(range(self.history_steps, 0, -c.bev.history_stride)) if self.history_steps else []
         self._active = False
         self._ended = False
+        self._closed = False
         self._init_seed = seed
         self._sumo_drives = False
         self.signal_offsets: dict[str, float] = {}
         self.episode_seed: int | None = None
-        self.traffic_cfg = c.traffic
+        check_capacity(self.nm, c.traffic.vehicles)
         self.base_traffic = c.traffic  # what reset() uses without options; see set_traffic()
 
     # ---- episode ----------------------------------------------------------------
@@ -107,7 +108,6 @@ class SumoBEVEnv(gym.Env):
                 tc = merge(tc, traffic_over, "options")
             except ConfigError as e:
                 raise ValueError(str(e)) from None
-        self.traffic_cfg = tc
         self.episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, SELF_SEED_LIMIT))
         rng = np.random.default_rng(self.episode_seed)
         spec = self.scenario.spec
@@ -116,12 +116,7 @@ class SumoBEVEnv(gym.Env):
         if self.cfg.sim.random_signal_offset and self.nm.tls_ids:
             # its own stream, so the other draws of an episode are the same with the offset on or off
             self.signal_offsets = self.bridge.shift_signals(np.random.default_rng([self.episode_seed, SIGNAL_STREAM]))
-        self.traffic = BackgroundTraffic(self.bridge.traci, self.nm, spec.traffic.entries, spec.traffic.exits, tc, rng)
-        self.traffic.fill()
-        self.bridge.step()
-        for _ in range(int(round(self.warmup_s / self.dt))):
-            self.traffic.top_up(self.bridge.vehicle_ids())
-            self.bridge.step()
+        self.traffic = start_traffic(self.bridge, self.nm, spec.traffic, tc, rng, self.warmup_s, self.dt)
         # ego start, goal, route
         start = spec.ego.starts[int(rng.integers(len(spec.ego.starts)))]
         goal = spec.ego.goals[int(rng.integers(len(spec.ego.goals)))]
@@ -158,7 +153,7 @@ class SumoBEVEnv(gym.Env):
         self._observe()
         self.steps = 0
         self.decisions = 0
-        self._active, self._ended = True, False
+        self._active, self._ended, self._closed = True, False, False
         self.episode_stats = {"red_lights": 0, "collisions": 0}
         obs = self._render_obs(self.renderer)
         info = self._info(None, {})
@@ -167,7 +162,9 @@ class SumoBEVEnv(gym.Env):
     def set_traffic(self, vehicles: int | None = None, aggressive: float | None = None):
         """Change the traffic of every later episode (curricula; works through vector envs' ``call``)."""
         upd = {k: v for k, v in (("vehicles", vehicles), ("aggressive", aggressive)) if v is not None}
-        self.base_traffic = merge(self.base_traffic, upd, "traffic")
+        tc = merge(self.base_traffic, upd, "traffic")
+        check_capacity(self.nm, tc.vehicles)
+        self.base_traffic = tc
         return True
 
     def _observe(self):
@@ -193,7 +190,8 @@ class SumoBEVEnv(gym.Env):
 
     def step(self, action):
         if not self._active:
-            raise RuntimeError("step() called before reset()" if not self._ended else
+            raise RuntimeError("step() called after close(): call reset() to start a new episode" if self._closed else
+                               "step() called before reset()" if not self._ended else
                                "step() called after the episode ended: call reset()")
         a = _as_action(action, self.action_space.n)
         accel_cmd, steer_cmd = self.actions[a]
@@ -313,6 +311,7 @@ class SumoBEVEnv(gym.Env):
 
     def close(self):
         self._active = False
+        self._closed = True
         if getattr(self, "bridge", None) is not None:
             self.bridge.close()
 

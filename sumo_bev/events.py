@@ -95,7 +95,6 @@ class EventDetector:
         self.nm = nm
         self.static = static
         self.route = route
-        self.route_edges = route_edges
         self._next = {e: (route_edges[i + 1] if i + 1 < len(route_edges) else None) for i, e in enumerate(route_edges)}
         self.goal_s = goal_s
         self.goal_tol = goal_tolerance_m

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import math
 import os
 import shutil
 import subprocess
@@ -24,7 +25,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
-from .config import ConfigError, from_dict, load_yaml
+from .config import ConfigError, from_dict, load_yaml, need
 
 import sumo_nets
 
@@ -56,6 +57,11 @@ class Spot:
     pos: float
     jitter: float = 0.0
 
+    def validate(self, where=""):
+        need(math.isfinite(self.pos) and self.pos >= 0, where, "pos", f"must be a finite number of metres >= 0, got {self.pos}")
+        need(math.isfinite(self.jitter) and self.jitter >= 0, where, "jitter", f"must be >= 0 metres, got {self.jitter}")
+        need(self.pos - self.jitter >= 0, where, "jitter", f"pos - jitter = {self.pos - self.jitter:g} m is before the edge start")
+
 
 @dataclass
 class EgoSpec:
@@ -74,8 +80,13 @@ class SpawnSpec:
 @dataclass
 class EpisodeSpec:
     length_s: float = 60.0
+    """Episode time limit, seconds."""
     warmup_s: float = 30.0
     """Traffic runs this long before the ego enters, so the net is in a steady state."""
+
+    def validate(self, where=""):
+        need(0 < self.length_s < 1e6, where, "length_s", f"must be in (0, 1e6) seconds, got {self.length_s}")
+        need(0 <= self.warmup_s < 1e6, where, "warmup_s", f"must be in [0, 1e6) seconds, got {self.warmup_s}")
 
 
 @dataclass
@@ -227,7 +238,7 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
         cmd += args + ["--output-file", str(tmp / out.name)]
         r = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env())
         if r.returncode != 0 or not (tmp / out.name).is_file():
-            msg = _netconvert_errors(r.stderr + r.stdout) or r.stderr.strip()
+            msg = error_lines(r.stderr + r.stdout) or r.stderr.strip()
             raise ScenarioError(f"{yaml_path}: netconvert failed on the net sources:\n{msg}")
         (tmp / STAMP).write_text(f"{key} {_file_sha(tmp / out.name)}\n")
         if out_dir.exists():  # a damaged or stale entry: move it aside, then publish
@@ -267,8 +278,8 @@ def _cached_net_ok(out_dir: Path, out: Path, key: str) -> bool:
         return False
 
 
-def _netconvert_errors(text: str) -> str:
-    """netconvert's error lines with their indented details (" In file '...'", " At line/column ...")."""
+def error_lines(text: str) -> str:
+    """A SUMO tool's (netconvert, sumo) error lines with their indented details (" In file '...'", " At line/column ...")."""
     out, keep = [], False
     for line in text.splitlines():
         if line.startswith("Error"):
@@ -339,8 +350,6 @@ def _check_against_net(sc: Scenario) -> None:
         for g in sc.spec.ego.goals:
             if not nm.shortest_route(s.edge, g.edge):
                 raise ScenarioError(f"{where}: no route from ego start edge {s.edge!r} to goal edge {g.edge!r}")
-    if sc.spec.episode.length_s <= 0 or sc.spec.episode.warmup_s < 0:
-        raise ScenarioError(f"{where}: episode.length_s must be > 0 and episode.warmup_s >= 0")
 
 
 # --------------------------------------------------------------------------------------
@@ -351,6 +360,7 @@ def _check_against_net(sc: Scenario) -> None:
 def export(name_or_path, out_dir, vehicles: int = 100, aggressive: float = 0.2, seed: int = 0,
            duration_s: float = 600.0) -> Path:
     """Write a .sumocfg (net, vehicle types, sample background demand) for sumo / sumo-gui."""
+    from .atomic import write_text
     from .config import TrafficConfig
     from .netmap import NetMap
     from .traffic import demand_routes, vtypes_xml
@@ -359,6 +369,8 @@ def export(name_or_path, out_dir, vehicles: int = 100, aggressive: float = 0.2, 
     tc = TrafficConfig(vehicles=vehicles, aggressive=aggressive)
     tc.validate()
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ScenarioError(f"{out}: the output path exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
     net_name = f"{sc.name}.net.xml"
     shutil.copyfile(sc.net_file, out / net_name)
@@ -382,7 +394,7 @@ def export(name_or_path, out_dir, vehicles: int = 100, aggressive: float = 0.2, 
                      f'depart="{t:.1f}" departLane="best" departSpeed="max"/>')
         k += 1
     lines.append('</routes>')
-    (out / f"{sc.name}.rou.xml").write_text("\n".join(lines) + "\n")
+    write_text(out / f"{sc.name}.rou.xml", "\n".join(lines) + "\n")
     cfg = f"""<configuration>
     <input>
         <net-file value="{net_name}"/>
@@ -404,7 +416,7 @@ def export(name_or_path, out_dir, vehicles: int = 100, aggressive: float = 0.2, 
 </configuration>
 """
     cfg_path = out / f"{sc.name}.sumocfg"
-    cfg_path.write_text(cfg)
+    write_text(cfg_path, cfg)
     return cfg_path
 
 
@@ -433,7 +445,7 @@ def main(argv=None) -> int:
         elif a.cmd == "export":
             cfg = export(a.scenario, a.dir, a.vehicles, a.aggressive, a.seed, a.duration)
             print(f"wrote {cfg}\nopen it with: sumo-gui -c {cfg}")
-    except (ScenarioError, ConfigError) as err:
+    except (ScenarioError, ConfigError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0

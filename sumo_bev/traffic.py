@@ -9,25 +9,65 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import TrafficConfig
+from .config import ConfigError, TrafficConfig
 from .netmap import NetMap
 
 NORMAL = "bg_normal"
 AGGRESSIVE = "bg_aggressive"
 EGO_TYPE = "ego_type"
 
+NORMAL_DRIVER = {"length": 4.5, "width": 1.8, "minGap": 2.5, "accel": 2.6, "decel": 4.5, "sigma": 0.5}
+"""vType attributes of ordinary background drivers (SUMO units: m, m/s^2; sigma = Krauss driver imperfection)."""
+AGGRESSIVE_DRIVER = {**NORMAL_DRIVER, "minGap": 1.5, "accel": 3.5, "speedFactor": 1.2, "tau": 0.6,
+                     "jmDriveAfterRedTime": 3600, "jmDriveAfterYellowTime": 3600, "jmIgnoreFoeSpeed": 50}
+"""Aggressive drivers: shorter gaps (m) and headway (tau, s), faster (speedFactor), run reds for up to 3600 s
+after the switch, ignore foes when slower than jmIgnoreFoeSpeed (m/s); jmIgnore*FoeProb comes from TrafficConfig."""
+
+
+def _attrs(d: dict) -> str:
+    return " ".join(f'{k}="{v}"' for k, v in d.items())
+
 
 def vtypes_xml(tc: TrafficConfig, indent: str = "", ego_length: float = 4.5, ego_width: float = 1.8) -> str:
     """<vType> elements for the background drivers and the ego."""
     p = tc.ignore_foe_prob
     rows = [
-        f'<vType id="{NORMAL}" vClass="passenger" length="4.5" width="1.8" minGap="2.5" accel="2.6" decel="4.5" sigma="0.5" color="0.7,0.7,0.7"/>',
-        f'<vType id="{AGGRESSIVE}" vClass="passenger" length="4.5" width="1.8" minGap="1.5" accel="3.5" decel="4.5" sigma="0.5" '
-        f'speedFactor="1.2" tau="0.6" jmDriveAfterRedTime="3600" jmDriveAfterYellowTime="3600" '
-        f'jmIgnoreFoeProb="{p}" jmIgnoreJunctionFoeProb="{p}" jmIgnoreFoeSpeed="50" color="1,0.2,0.2"/>',
+        f'<vType id="{NORMAL}" vClass="passenger" {_attrs(NORMAL_DRIVER)} color="0.7,0.7,0.7"/>',
+        f'<vType id="{AGGRESSIVE}" vClass="passenger" {_attrs(AGGRESSIVE_DRIVER)} '
+        f'jmIgnoreFoeProb="{p}" jmIgnoreJunctionFoeProb="{p}" color="1,0.2,0.2"/>',
         f'<vType id="{EGO_TYPE}" vClass="passenger" length="{ego_length}" width="{ego_width}" minGap="0" color="0.2,0.4,1"/>',
     ]
     return "\n".join(indent + r for r in rows)
+
+
+def network_capacity(nm: NetMap) -> int:
+    """Background vehicles the network's normal lanes hold at standstill, bumper to minimum gap."""
+    metres = sum(float(np.sum(np.linalg.norm(np.diff(ln.shape, axis=0), axis=1)))
+                 for ln in nm.lanes.values() if not ln.internal)
+    return int(metres // (NORMAL_DRIVER["length"] + NORMAL_DRIVER["minGap"]))
+
+
+def check_capacity(nm: NetMap, vehicles: int, where: str = "traffic.vehicles") -> None:
+    """ConfigError if `vehicles` exceed what the network can hold (they would wait to enter forever)."""
+    cap = network_capacity(nm)
+    if vehicles > cap:
+        raise ConfigError(f"{where}: {vehicles} vehicles do not fit in the network {nm.net_file.name}, which holds "
+                          f"about {cap} at standstill; use at most {cap}")
+
+
+def start_traffic(bridge, nm: NetMap, spawn, tc: TrafficConfig, rng: np.random.Generator, warmup_s: float,
+                  dt: float) -> "BackgroundTraffic":
+    """Episode start-up after ``bridge.start``: add the background traffic, fill the net, run `warmup_s` seconds.
+
+    spawn: the scenario's SpawnSpec (entries, exits); dt: SUMO step length, seconds.
+    """
+    traffic = BackgroundTraffic(bridge.traci, nm, spawn.entries, spawn.exits, tc, rng)
+    traffic.fill()
+    bridge.step()
+    for _ in range(int(round(warmup_s / dt))):
+        traffic.top_up(bridge.vehicle_ids())
+        bridge.step()
+    return traffic
 
 
 def demand_routes(nm: NetMap, entries: list[str], exits: list[str]) -> list[list[str]]:
@@ -54,6 +94,7 @@ class BackgroundTraffic:
     """
 
     def __init__(self, sumo, nm: NetMap, entries: list[str], exits: list[str], tc: TrafficConfig, rng: np.random.Generator):
+        check_capacity(nm, tc.vehicles)
         self.sumo = sumo
         self.nm = nm
         self.tc = tc

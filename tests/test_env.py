@@ -277,7 +277,7 @@ def test_close_twice_and_reopen():
     env.step(COAST)
     env.close()
     env.close()
-    with pytest.raises(RuntimeError, match="reset"):
+    with pytest.raises(RuntimeError, match=r"step\(\) called after close\(\): call reset\(\)"):
         env.step(COAST)
     # the process's libsumo is free again: another env opens, and a closed one can be reset again
     other = sumo_bev.make("roundabout", vehicles=3, sim={"warmup_s": 1.0})

@@ -11,6 +11,7 @@ import gymnasium as gym
 import sumo_bev
 from sumo_bev import scenario
 from sumo_bev.config import ConfigError, EnvConfig, TrafficConfig, from_dict, merge
+from sumo_bev.bridge import SimulationError
 from sumo_bev.scenario import ScenarioError
 
 pytestmark = pytest.mark.usefixtures("one_simulation")
@@ -281,3 +282,98 @@ def test_bad_reset_options(env0):
         env0.reset(options={"aggressive": 2})
     env0.reset(seed=0, options={"vehicles": 2})  # and good ones still work afterwards
     env0.step(4)
+
+
+# ---- hardening: spots, episode timing, SUMO options, capacity, cache, CLIs ----------------------
+
+
+@pytest.mark.parametrize("spot, field", [("{edge: a1_in, pos: 200.0, jitter: -5.0}", r"ego.starts\[0\].jitter: must be >= 0"),
+                                         ("{edge: a1_in, pos: 3.0, jitter: 5.0}", r"ego.starts\[0\].jitter: pos - jitter"),
+                                         ("{edge: a1_in, pos: .nan}", r"ego.starts\[0\].pos: must be a finite")])
+def test_bad_spot_names_its_field(tmp_path, own_cache, spot, field):
+    p = _scenario_yaml(tmp_path)
+    p.write_text(p.read_text().replace("{edge: a1_in, pos: 200.0, jitter: 10.0}", spot))
+    with pytest.raises(ScenarioError, match=field):
+        scenario.load(p)
+
+
+@pytest.mark.parametrize("value", [".inf", "-1.0", "1.0e+9"])
+def test_infinite_or_bad_episode_length_names_the_field(tmp_path, own_cache, value):
+    p = _scenario_yaml(tmp_path)
+    p.write_text(p.read_text().replace("length_s: 10.0", f"length_s: {value}"))
+    with pytest.raises(ScenarioError, match=r"user.yaml: episode.length_s: must be in \(0, 1e6\) seconds"):
+        scenario.load(p)
+
+
+def test_sumo_option_it_rejects_is_named():
+    env = sumo_bev.make("intersection4", vehicles=0, sim={"extra_args": ["--no-such-option", "1"]})
+    try:
+        with pytest.raises(SimulationError, match="No option with the name 'no-such-option' exists"):
+            env.reset(seed=0)
+    finally:
+        env.close()
+
+
+def test_more_vehicles_than_the_net_holds_is_refused_with_its_capacity():
+    from sumo_bev.netmap import NetMap
+    from sumo_bev.traffic import network_capacity
+
+    cap = network_capacity(NetMap.load(scenario.load("intersection4").net_file))
+    assert 300 < cap < 2000  # 4 arms x 2 directions x 2 lanes x ~200 m at 7 m per car
+    with pytest.raises(ConfigError, match=rf"traffic.vehicles: 100000 vehicles do not fit .* at most {cap}"):
+        sumo_bev.make("intersection4", vehicles=100000)
+    env = sumo_bev.make("intersection4", vehicles=0)
+    try:
+        with pytest.raises(ConfigError, match="do not fit"):
+            env.set_traffic(vehicles=cap + 1)
+        assert env.set_traffic(vehicles=cap)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("value", ["", "file"])
+def test_unusable_cache_location_is_named(tmp_path, monkeypatch, value):
+    if value == "file":
+        (tmp_path / "file").write_text("x")
+        value = str(tmp_path / "file")
+    monkeypatch.setenv("SUMO_BEV_CACHE", value)
+    with pytest.raises(ScenarioError, match="SUMO_BEV_CACHE"):
+        scenario.build_net(scenario.load_spec(scenario.resolve("intersection4")), scenario.resolve("intersection4"))
+    monkeypatch.chdir(tmp_path)
+    scenario._load.cache_clear()  # loads are memoised per YAML path
+    try:
+        assert scenario.main(["build", "intersection4"]) == 2
+    finally:
+        scenario._load.cache_clear()
+    assert not (tmp_path / "nets").exists()
+
+
+@pytest.mark.parametrize("damage", ["garbage", "other_scenario", "no_stamp"])
+def test_damaged_cached_net_is_rebuilt(tmp_path, own_cache, damage):
+    yaml_path = scenario.resolve("intersection4")
+    spec = scenario.load_spec(yaml_path)
+    net = scenario.build_net(spec, yaml_path)
+    good = net.read_bytes()
+    if damage == "garbage":
+        net.write_bytes(good[: len(good) // 2])
+    elif damage == "other_scenario":
+        other = scenario.resolve("roundabout")
+        net.write_bytes(scenario.build_net(scenario.load_spec(other), other).read_bytes())
+    else:
+        (net.parent / scenario.STAMP).unlink()
+    scenario._load.cache_clear()
+    try:
+        sc = scenario.load("intersection4")
+    finally:
+        scenario._load.cache_clear()
+    # load() checked the scenario's edges against the (rebuilt) net; its stamp matches it again
+    key, sha = (net.parent / scenario.STAMP).read_text().split()
+    assert sc.net_file == net and net.parent.name.endswith(key) and sha == scenario._file_sha(net)
+    assert len(net.read_bytes()) == len(good)
+
+
+def test_export_into_a_file_is_a_named_error(tmp_path, capsys):
+    (tmp_path / "f").write_text("x")
+    assert scenario.main(["export", "intersection4", str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {tmp_path / 'f'}: the output path exists and is not a directory\n"

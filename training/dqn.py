@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from sumo_bev.atomic import replacing, torch_save as save_atomic
-from sumo_bev.config import ConfigError, from_dict, load_yaml, to_dict, write_yaml
+from sumo_bev.config import ConfigError, checker, from_dict, load_yaml, to_dict, write_yaml
 
 METHODS = {
     # name: (VAE heads, hazard signal used)
@@ -131,9 +131,7 @@ class DQNConfig:
     starve the SUMO worker processes: measured 6 vs 50+ steps/s on 2 cores), else torch's default."""
 
     def validate(self, where=""):
-        def need(c, n, m):
-            if not c:
-                raise ConfigError(f"{where + '.' if where else ''}{n}: {m}")
+        need = checker(where)
         need(self.method in METHODS, "method", f"unknown method {self.method!r}: choose one of {', '.join(METHODS)}")
         need(self.control in ("full", "speed"), "control", f"must be 'full' or 'speed', got {self.control!r}")
         need(self.total_steps > 0 and self.num_envs >= 1, "total_steps/num_envs", "must be positive")

@@ -39,7 +39,7 @@ import yaml
 
 from sumo_bev.atomic import replacing, torch_save
 from sumo_bev import channels as ch
-from sumo_bev.config import ConfigError, from_dict, load_yaml, merge, to_dict, write_yaml
+from sumo_bev.config import ConfigError, checker, from_dict, load_yaml, merge, to_dict, write_yaml
 
 from .data import (BEVDataset, DatasetError, evenly_spaced, keys_for_heads, make_loader, split_episodes,
                    to_tensors)
@@ -130,9 +130,7 @@ class VAEConfig:
     """Show tqdm progress bars."""
 
     def validate(self, where=""):
-        def need(cond, name, msg):
-            if not cond:
-                raise ConfigError(f"{where + '.' if where else ''}{name}: {msg}")
+        need = checker(where)
         try:
             check_heads(self.heads)
         except ValueError as e:
