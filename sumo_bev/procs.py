@@ -13,8 +13,11 @@ def exit_with_parent(parent_pid: int) -> None:
     """Start a daemon thread that ends this process (exit status 1) once `parent_pid` is no longer its parent.
 
     For pool initializers: a killed parent (kill -9 included) leaves no workers behind; they
-    notice within PARENT_POLL_S seconds, even in the middle of a task.
+    notice within PARENT_POLL_S seconds, even in the middle of a task. Does nothing when called
+    in the parent itself.
     """
+    if os.getpid() == parent_pid:
+        return
     def watch():
         while True:
             if os.getppid() != parent_pid:

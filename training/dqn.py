@@ -37,7 +37,11 @@ import numpy as np
 import torch
 
 from sumo_bev.atomic import replacing, torch_save as save_atomic
+from sumo_bev.bridge import SimulationError
 from sumo_bev.config import ConfigError, checker, from_dict, load_yaml, to_dict, write_yaml
+from sumo_bev.scenario import ScenarioError
+
+from .vector import WorkerDied, make_vector_env
 
 METHODS = {
     # name: (VAE heads, hazard signal used)
@@ -204,25 +208,6 @@ def env_kwargs(cfg: DQNConfig, vehicles: int) -> dict:
     if cfg.episode_length_s is not None:
         kw["sim"] = {**kw.get("sim", {}), "episode_length_s": cfg.episode_length_s}
     return dict(scenario=cfg.scenario, vehicles=vehicles, aggressive=cfg.aggressive, control=cfg.control, **kw)
-
-
-def _make_env(kwargs: dict):
-    def thunk():
-        import sumo_bev
-
-        return sumo_bev.make(**kwargs)
-
-    return thunk
-
-
-def make_vector_env(kwargs: dict, num_envs: int):
-    """num_envs sumo_bev envs: in-process for 1, one process each (AsyncVectorEnv, spawn) otherwise."""
-    import gymnasium as gym
-
-    fns = [_make_env(kwargs) for _ in range(num_envs)]
-    if num_envs == 1:
-        return gym.vector.SyncVectorEnv(fns)
-    return gym.vector.AsyncVectorEnv(fns, context="spawn")
 
 
 class CSVLog:
@@ -423,6 +408,9 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
             if step >= next_ck:
                 checkpoint()
                 next_ck += cfg.checkpoint_every
+    except WorkerDied as e:  # keep what was learnt: the same command resumes from here
+        checkpoint()
+        raise WorkerDied(f"{e}; checkpoint saved at step {step} in {ck_path}: run the same command to resume") from None
     finally:
         if bar is not None:
             bar.close()
@@ -474,7 +462,7 @@ def main(argv=None) -> int:
         cfg = make_config(a.config, **over)
         summary = train(cfg, a.out, resume=True if a.resume else None)
         print(json.dumps(summary, indent=1))
-    except (ConfigError, FileNotFoundError, ValueError) as e:
+    except (ConfigError, FileNotFoundError, ValueError, WorkerDied, ScenarioError, SimulationError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

@@ -1,0 +1,119 @@
+"""Vector environments for training: one process per env, a dead worker named, close never hangs.
+
+gymnasium's ``AsyncVectorEnv`` reports a worker that died (killed, out of memory, a crash in
+libsumo) as a raw ``EOFError`` / ``ConnectionResetError`` from its pipe and can block in
+``close()`` waiting for it. :class:`GuardedVectorEnv` turns that into :class:`WorkerDied`
+naming the env index, the worker's pid and exit code and the env's episode seed, and closes
+by terminating the workers when one is gone.
+"""
+from __future__ import annotations
+
+import os
+
+import gymnasium as gym
+import numpy as np
+
+from sumo_bev.procs import exit_with_parent
+
+CLOSE_JOIN_S = 5.0
+"""Seconds close() waits for each terminated worker before killing it."""
+PIPE_ERRORS = (EOFError, ConnectionError, BrokenPipeError, OSError)
+
+
+class WorkerDied(RuntimeError):
+    """A vector-env worker process died; the message names the env, its pid, exit code and seed."""
+
+
+def _make_env(kwargs: dict, parent_pid: int | None):
+    def thunk():
+        import sumo_bev
+
+        if parent_pid is not None and os.getpid() != parent_pid:  # (gymnasium also calls it in the parent)
+            exit_with_parent(parent_pid)   # a killed trainer leaves no SUMO workers behind
+        return sumo_bev.make(**kwargs)
+
+    return thunk
+
+
+def make_vector_env(kwargs: dict, num_envs: int):
+    """num_envs sumo_bev envs (``sumo_bev.make(**kwargs)``): in-process for 1, one process each otherwise."""
+    if num_envs == 1:
+        return gym.vector.SyncVectorEnv([_make_env(kwargs, None)])
+    fns = [_make_env(kwargs, os.getpid()) for _ in range(num_envs)]
+    return GuardedVectorEnv(gym.vector.AsyncVectorEnv(fns, context="spawn"))
+
+
+class GuardedVectorEnv(gym.vector.VectorWrapper):
+    """An AsyncVectorEnv whose dead workers raise WorkerDied and whose close() returns promptly."""
+
+    def __init__(self, env: gym.vector.AsyncVectorEnv):
+        super().__init__(env)
+        self.seeds: list[int | None] = [None] * env.num_envs
+        """Each env's current episode seed (from info['episode_seed']; base + i after a seeded reset)."""
+
+    def _note_seeds(self, info):
+        s, mask = info.get("episode_seed"), info.get("_episode_seed")
+        if s is None:
+            return
+        for i in range(self.num_envs):
+            if mask is None or bool(mask[i]):
+                self.seeds[i] = int(s[i])
+
+    def _guard(self, what: str, fn):
+        try:
+            return fn()
+        except PIPE_ERRORS as e:
+            raise self._died(what, e) from None
+
+    def _died(self, what: str, err) -> WorkerDied:
+        procs = self.env.processes
+        for p in procs:
+            p.join(timeout=0.5)          # let a dying worker finish dying, so is_alive() is true to it
+        dead = [i for i, p in enumerate(procs) if not p.is_alive()]
+        self.close()
+        if not dead:
+            return WorkerDied(f"vector env: lost the connection to a worker during {what} ({type(err).__name__}: {err})")
+        parts = [f"env {i} (worker pid {procs[i].pid}, exit code {procs[i].exitcode}, episode seed {self.seeds[i]})"
+                 for i in dead]
+        return WorkerDied(f"vector env worker died during {what}: {'; '.join(parts)}")
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            base = int(seed[0] if isinstance(seed, (list, tuple, np.ndarray)) else seed)
+            self.seeds = [base + i for i in range(self.num_envs)]
+        obs, info = self._guard("reset", lambda: self.env.reset(seed=seed, options=options))
+        self._note_seeds(info)
+        return obs, info
+
+    def step(self, actions):
+        out = self._guard("step", lambda: self.env.step(actions))
+        self._note_seeds(out[4])
+        return out
+
+    def call(self, name: str, *args, **kwargs):
+        return self._guard(f"call({name!r})", lambda: self.env.call(name, *args, **kwargs))
+
+    def close(self, **kwargs):
+        """Close the workers: politely when all are alive and idle, else terminate (then kill) them; never blocks."""
+        env = self.env
+        if getattr(env, "closed", False):
+            return
+        healthy = all(p.is_alive() for p in env.processes) and env._state.value == "default"
+        if healthy:
+            try:
+                env.close(timeout=CLOSE_JOIN_S)
+                return
+            except (*PIPE_ERRORS, gym.error.Error, TimeoutError):
+                pass
+        for p in env.processes:
+            if p.is_alive():
+                p.terminate()
+        for pipe in env.parent_pipes:
+            if pipe is not None:
+                pipe.close()
+        for p in env.processes:
+            p.join(timeout=CLOSE_JOIN_S)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=CLOSE_JOIN_S)
+        env.closed = True
