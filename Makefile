@@ -58,7 +58,7 @@ nets:
 	$(PY) -m sumo_bev.scenario build intersection4
 
 test: $(STAMP)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q tests --durations=15
 
 SHIPPED = models/intersection5/ours/seed0/policy.pt
 

@@ -41,6 +41,7 @@ import argparse
 import csv
 import io
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -347,9 +348,12 @@ def run_episode(env, policy, seed: int, vehicles: int, aggressive: float, on_res
 _WORKER: UnitRunner | None = None
 
 
-def _worker_init(threads: int):
+def _worker_init(threads: int, parent_pid: int):
     import torch
 
+    from sumo_bev.procs import exit_with_parent
+
+    exit_with_parent(parent_pid)  # a killed evaluation leaves no SUMO workers behind
     global _WORKER
     if threads:
         torch.set_num_threads(threads)
@@ -643,7 +647,7 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
             from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
             with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=mp.get_context("spawn"),
-                                     initializer=_worker_init, initargs=(int(threads or 1),)) as ex:
+                                     initializer=_worker_init, initargs=(int(threads or 1), os.getpid())) as ex:
                 pending = {ex.submit(_worker_run, t) for t in tasks}
                 while pending:
                     finished, pending = wait(pending, return_when=FIRST_COMPLETED)
