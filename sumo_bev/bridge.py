@@ -15,7 +15,7 @@ from .atomic import write_text
 from .config import EnvConfig
 from .geometry import centre_from_front, front_from_centre, sumo_angle_from_yaw, yaw_from_sumo_angle
 from .raster import Boxes
-from .scenario import Scenario, cache_dir, sumo_binary
+from .scenario import Scenario, cache_subdir, sumo_binary
 from .traffic import vtypes_xml
 
 EGO_ID = "ego"
@@ -24,6 +24,22 @@ _active: "SumoBridge | None" = None  # the bridge that owns this process's libsu
 
 class SimulationError(RuntimeError):
     """SUMO refused a command; the message says which and why."""
+
+
+def sumo_errors(args: list[str], timeout_s: float = 30.0) -> str:
+    """SUMO's own error lines for a command line libsumo refused (libsumo prints them, not raises them).
+
+    Runs the same command as a subprocess (only after a failed start); '' if it gives none.
+    """
+    import subprocess
+
+    from .scenario import error_lines, sumo_env
+
+    try:
+        r = subprocess.run(args + ["--end", "0"], capture_output=True, text=True, env=sumo_env(), timeout=timeout_s)
+    except (OSError, subprocess.TimeoutExpired):
+        return ""
+    return " ".join(line.strip() for line in error_lines(r.stderr + r.stdout).splitlines())
 
 
 class SumoBridge:
@@ -37,7 +53,7 @@ class SumoBridge:
         self.cfg = cfg
         xml = "<additional>\n" + vtypes_xml(cfg.traffic, "    ", cfg.ego.length_m, cfg.ego.width_m) + "\n</additional>\n"
         key = hashlib.sha1(xml.encode()).hexdigest()[:12]
-        self.vtypes_file = cache_dir() / "vtypes" / f"vtypes-{key}.add.xml"
+        self.vtypes_file = cache_subdir("vtypes") / f"vtypes-{key}.add.xml"
         if not (self.vtypes_file.is_file() and self.vtypes_file.read_text() == xml):
             write_text(self.vtypes_file, xml)
         self._sizes: dict[str, tuple[float, float]] = {}
@@ -71,7 +87,9 @@ class SumoBridge:
                 self.traci.start(args)
         except Exception as e:  # libsumo raises TraCIException / FatalTraCIError
             self.running = False
-            raise SimulationError(f"SUMO failed to start on {self.scenario.net_file}: {e}") from None
+            why = sumo_errors(args) or str(e)
+            raise SimulationError(f"SUMO failed to start on {self.scenario.net_file} (sim.extra_args: "
+                                  f"{list(self.cfg.sim.extra_args)}): {why}") from None
         self.running = True
         _active = self
         self._sizes.clear()

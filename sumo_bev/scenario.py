@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import math
 import os
 import shutil
 import subprocess
@@ -24,7 +25,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
-from .config import ConfigError, from_dict, load_yaml
+from .config import ConfigError, from_dict, load_yaml, need
 
 import sumo_nets
 
@@ -56,6 +57,11 @@ class Spot:
     pos: float
     jitter: float = 0.0
 
+    def validate(self, where=""):
+        need(math.isfinite(self.pos) and self.pos >= 0, where, "pos", f"must be a finite number of metres >= 0, got {self.pos}")
+        need(math.isfinite(self.jitter) and self.jitter >= 0, where, "jitter", f"must be >= 0 metres, got {self.jitter}")
+        need(self.pos - self.jitter >= 0, where, "jitter", f"pos - jitter = {self.pos - self.jitter:g} m is before the edge start")
+
 
 @dataclass
 class EgoSpec:
@@ -74,8 +80,13 @@ class SpawnSpec:
 @dataclass
 class EpisodeSpec:
     length_s: float = 60.0
+    """Episode time limit, seconds."""
     warmup_s: float = 30.0
     """Traffic runs this long before the ego enters, so the net is in a steady state."""
+
+    def validate(self, where=""):
+        need(0 < self.length_s < 1e6, where, "length_s", f"must be in (0, 1e6) seconds, got {self.length_s}")
+        need(0 <= self.warmup_s < 1e6, where, "warmup_s", f"must be in [0, 1e6) seconds, got {self.warmup_s}")
 
 
 @dataclass
@@ -121,7 +132,27 @@ def sumo_env() -> dict:
 
 
 def cache_dir() -> Path:
-    return Path(os.environ.get("SUMO_BEV_CACHE", Path.home() / ".cache" / "sumo-bev"))
+    """``$SUMO_BEV_CACHE`` (default ``~/.cache/sumo-bev``); an empty value is refused, not the current directory."""
+    v = os.environ.get("SUMO_BEV_CACHE")
+    if v is None:
+        return Path.home() / ".cache" / "sumo-bev"
+    if not v.strip():
+        raise ScenarioError("SUMO_BEV_CACHE is set but empty: set it to a writable directory or unset it "
+                            "(default ~/.cache/sumo-bev)")
+    return Path(v)
+
+
+def cache_subdir(name: str) -> Path:
+    """A writable folder ``name`` inside the cache, created if needed; ScenarioError names SUMO_BEV_CACHE otherwise."""
+    d = cache_dir() / name
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = Path(tempfile.mkstemp(prefix=".probe-", dir=d)[1])
+        probe.unlink()
+    except OSError as e:
+        raise ScenarioError(f"cache folder {d} is not a writable directory ({e.strerror or e}): set SUMO_BEV_CACHE "
+                            f"to a writable directory") from None
+    return d
 
 
 def available() -> dict[str, Path]:
@@ -159,51 +190,96 @@ def _hash_key(parts: list[bytes]) -> str:
     return h.hexdigest()[:12]
 
 
-def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
-    """The built .net.xml of a scenario (netconvert once, cached, deterministic)."""
+def _sources(spec: ScenarioSpec, yaml_path: Path) -> dict[str, Path]:
+    """The network source files a scenario names (net_file, or nodes/edges/connections/tls), checked to exist."""
     ns = spec.net
     if ns.net_file is not None:
-        p = _source(yaml_path, ns.net_file, "net_file")
-        return p
+        return {"net_file": _source(yaml_path, ns.net_file, "net_file")}
     if ns.nodes is None or ns.edges is None:
         raise ScenarioError(f"{yaml_path}: net needs either 'net_file' or both 'nodes' and 'edges'")
     files = {k: _source(yaml_path, getattr(ns, k), k) for k in ("nodes", "edges", "connections", "tls")}
-    args = ["--offset.disable-normalization", "--no-turnarounds", *ns.netconvert_args]
+    return {k: f for k, f in files.items() if f is not None}
+
+
+def identity(name_or_path) -> dict:
+    """{"name", "sha"}: a scenario's name and a hash of its YAML and network sources.
+
+    The same whichever way the scenario is spelled (shipped name, relative or absolute path);
+    it changes when the YAML or a source file changes. Loads (and checks) the scenario.
+    """
+    sc = load(name_or_path)
+    parts = [sc.yaml_path.read_bytes()]
+    for k, f in sorted(_sources(sc.spec, sc.yaml_path).items()):
+        parts += [k.encode(), f.read_bytes()]
+    return {"name": sc.name, "sha": _hash_key(parts)}
+
+
+def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
+    """The built .net.xml of a scenario (netconvert once, cached, deterministic)."""
+    files = _sources(spec, yaml_path)
+    if "net_file" in files:
+        return files["net_file"]
+    args = ["--offset.disable-normalization", "--no-turnarounds", *spec.net.netconvert_args]
     import sumo
 
-    key = _hash_key([f.read_bytes() for f in files.values() if f is not None]
-                    + [k.encode() for k, f in files.items() if f is not None]
+    key = _hash_key([f.read_bytes() for f in files.values()] + [k.encode() for k in files]
                     + [" ".join(args).encode(), str(getattr(sumo, "__version__", "")).encode()])
-    out_dir = cache_dir() / "nets" / f"{spec.name}-{key}"
+    nets = cache_subdir("nets")
+    out_dir = nets / f"{spec.name}-{key}"
     out = out_dir / f"{spec.name}.net.xml"
-    if out.is_file():
+    if _cached_net_ok(out_dir, out, key):
         return out
     flags = {"nodes": "--node-files", "edges": "--edge-files", "connections": "--connection-files", "tls": "--tllogic-files"}
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}-", dir=out_dir.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}-", dir=nets))
     try:
         cmd = [sumo_binary("netconvert")]
         for k, f in files.items():
-            if f is not None:
-                cmd += [flags[k], str(f)]
+            cmd += [flags[k], str(f)]
         cmd += args + ["--output-file", str(tmp / out.name)]
         r = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env())
         if r.returncode != 0 or not (tmp / out.name).is_file():
-            msg = _netconvert_errors(r.stderr + r.stdout) or r.stderr.strip()
+            msg = error_lines(r.stderr + r.stdout) or r.stderr.strip()
             raise ScenarioError(f"{yaml_path}: netconvert failed on the net sources:\n{msg}")
+        (tmp / STAMP).write_text(f"{key} {_file_sha(tmp / out.name)}\n")
+        if out_dir.exists():  # a damaged or stale entry: move it aside, then publish
+            trash = Path(tempfile.mkdtemp(prefix=f".old-{spec.name}-", dir=nets))
+            try:
+                os.replace(out_dir, trash / "entry")
+            except OSError:
+                pass  # somebody else moved it first
+            shutil.rmtree(trash, ignore_errors=True)
         try:
             os.replace(tmp, out_dir)  # atomic publish of the whole folder
         except OSError:
-            if not out.is_file():  # nobody else published it either
+            if not _cached_net_ok(out_dir, out, key):  # nobody else published a good one either
                 raise
+    except OSError as e:
+        raise ScenarioError(f"cannot write the network cache {nets} (SUMO_BEV_CACHE): {e}") from None
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 
-def _netconvert_errors(text: str) -> str:
-    """netconvert's error lines with their indented details (" In file '...'", " At line/column ...")."""
+STAMP = "net.sha1"
+"""File in a cached net's folder: its cache key and the SHA-1 of the .net.xml, checked on every use."""
+
+
+def _file_sha(p: Path) -> str:
+    return hashlib.sha1(p.read_bytes()).hexdigest()
+
+
+def _cached_net_ok(out_dir: Path, out: Path, key: str) -> bool:
+    """True if the cached net exists, belongs to `key` and is byte-identical to what was built (else rebuild)."""
+    try:
+        k, sha = (out_dir / STAMP).read_text().split()
+        return k == key and out.is_file() and _file_sha(out) == sha
+    except (OSError, ValueError):
+        return False
+
+
+def error_lines(text: str) -> str:
+    """A SUMO tool's (netconvert, sumo) error lines with their indented details (" In file '...'", " At line/column ...")."""
     out, keep = [], False
     for line in text.splitlines():
         if line.startswith("Error"):
@@ -274,8 +350,6 @@ def _check_against_net(sc: Scenario) -> None:
         for g in sc.spec.ego.goals:
             if not nm.shortest_route(s.edge, g.edge):
                 raise ScenarioError(f"{where}: no route from ego start edge {s.edge!r} to goal edge {g.edge!r}")
-    if sc.spec.episode.length_s <= 0 or sc.spec.episode.warmup_s < 0:
-        raise ScenarioError(f"{where}: episode.length_s must be > 0 and episode.warmup_s >= 0")
 
 
 # --------------------------------------------------------------------------------------
@@ -286,6 +360,7 @@ def _check_against_net(sc: Scenario) -> None:
 def export(name_or_path, out_dir, vehicles: int = 100, aggressive: float = 0.2, seed: int = 0,
            duration_s: float = 600.0) -> Path:
     """Write a .sumocfg (net, vehicle types, sample background demand) for sumo / sumo-gui."""
+    from .atomic import write_text
     from .config import TrafficConfig
     from .netmap import NetMap
     from .traffic import demand_routes, vtypes_xml
@@ -294,6 +369,8 @@ def export(name_or_path, out_dir, vehicles: int = 100, aggressive: float = 0.2, 
     tc = TrafficConfig(vehicles=vehicles, aggressive=aggressive)
     tc.validate()
     out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ScenarioError(f"{out}: the output path exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
     net_name = f"{sc.name}.net.xml"
     shutil.copyfile(sc.net_file, out / net_name)
@@ -317,7 +394,7 @@ def export(name_or_path, out_dir, vehicles: int = 100, aggressive: float = 0.2, 
                      f'depart="{t:.1f}" departLane="best" departSpeed="max"/>')
         k += 1
     lines.append('</routes>')
-    (out / f"{sc.name}.rou.xml").write_text("\n".join(lines) + "\n")
+    write_text(out / f"{sc.name}.rou.xml", "\n".join(lines) + "\n")
     cfg = f"""<configuration>
     <input>
         <net-file value="{net_name}"/>
@@ -339,7 +416,7 @@ def export(name_or_path, out_dir, vehicles: int = 100, aggressive: float = 0.2, 
 </configuration>
 """
     cfg_path = out / f"{sc.name}.sumocfg"
-    cfg_path.write_text(cfg)
+    write_text(cfg_path, cfg)
     return cfg_path
 
 
@@ -368,7 +445,7 @@ def main(argv=None) -> int:
         elif a.cmd == "export":
             cfg = export(a.scenario, a.dir, a.vehicles, a.aggressive, a.seed, a.duration)
             print(f"wrote {cfg}\nopen it with: sumo-gui -c {cfg}")
-    except (ScenarioError, ConfigError) as err:
+    except (ScenarioError, ConfigError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0

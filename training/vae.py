@@ -41,7 +41,7 @@ import yaml
 
 from sumo_bev.atomic import replacing, torch_save
 from sumo_bev import channels as ch
-from sumo_bev.config import ConfigError, from_dict, load_yaml, merge, to_dict, write_yaml
+from sumo_bev.config import ConfigError, checker, from_dict, load_yaml, merge, to_dict, write_yaml
 
 from .data import (BEVDataset, DatasetError, evenly_spaced, keys_for_heads, make_loader, split_episodes,
                    to_tensors)
@@ -155,9 +155,7 @@ class VAEConfig:
     PRESET_FIELD = "loss"
 
     def validate(self, where=""):
-        def need(cond, name, msg):
-            if not cond:
-                raise ConfigError(f"{where + '.' if where else ''}{name}: {msg}")
+        need = checker(where)
         need(self.loss in LOSS_PRESETS, "loss", f"unknown preset {self.loss!r}: choose one of {', '.join(LOSS_PRESETS)}")
         try:
             check_heads(self.heads)
