@@ -23,8 +23,8 @@ def fixed_batch():
     return out, tg
 
 
-def loss_of(cfg, out, tg):
-    return vae_loss(out, tg, _weights(cfg), cfg.rec_likelihood, cfg.reduction, pos_weight=_pos_weights(cfg))
+def loss_of(cfg, out, tg, step=0):
+    return vae_loss(out, tg, _weights(cfg), cfg.rec_likelihood, cfg.reduction, pos_weight=_pos_weights(cfg, step, 100))
 
 
 def test_paper_preset_reproduces_eq7_numerically():
@@ -38,7 +38,8 @@ def test_paper_preset_reproduces_eq7_numerically():
 
 def test_balanced_preset_weights_positive_pixels_and_reports_plain_nll():
     out, tg = fixed_batch()
-    paper, bal = make_config("cpu", loss="paper"), make_config("cpu")
+    bal = make_config("cpu")
+    paper = make_config("cpu", loss="paper", w_kl=bal.w_kl)   # the same weights but plain NLL
     assert bal.loss == "balanced" and bal.plan_pos_weight > 1
     t_paper, terms_paper = loss_of(paper, out, tg)
     t_bal, terms_bal = loss_of(bal, out, tg)
@@ -50,6 +51,19 @@ def test_balanced_preset_weights_positive_pixels_and_reports_plain_nll():
     assert float(t_bal - t_paper) == pytest.approx(float(extra), rel=1e-5)
 
 
+def test_positive_pixel_weights_decay_to_the_plain_nll():
+    cfg = make_config("cpu")                                # 4x / 2x, decaying over 2 epochs
+    assert _pos_weights(cfg, 0, 100) == {"plan": 4.0, "pred": 2.0}
+    assert _pos_weights(cfg, 100, 100) == {"plan": 2.5, "pred": 1.5}
+    assert _pos_weights(cfg, 200, 100) == _pos_weights(cfg, 10_000, 100) == _pos_weights(cfg) == {"plan": 1.0, "pred": 1.0}
+    const = make_config("cpu", pos_weight_decay_epochs=0.0)
+    assert _pos_weights(const, 10_000, 100) == _pos_weights(const) == {"plan": 4.0, "pred": 2.0}
+    out, tg = fixed_batch()
+    late, _ = loss_of(cfg, out, tg, step=200)
+    paper, _ = loss_of(make_config("cpu", loss="paper", w_kl=cfg.w_kl), out, tg)
+    assert float(late) == pytest.approx(float(paper), rel=1e-6)
+
+
 def test_preset_fields_override_and_bad_values_are_named():
     cfg = make_config("cpu", loss="paper", w_plan=3.0)
     assert cfg.w_plan == 3.0 and cfg.plan_pos_weight == 1.0
@@ -59,6 +73,8 @@ def test_preset_fields_override_and_bad_values_are_named():
         make_config("cpu", plan_pos_weight=0.0)
     with pytest.raises(ConfigError, match="pred_pos_weight"):
         make_config("cpu", pred_pos_weight=float("nan"))
+    with pytest.raises(ConfigError, match="pos_weight_decay_epochs"):
+        make_config("cpu", pos_weight_decay_epochs=-1.0)
 
 
 def test_checkpoint_config_from_before_presets_reads_as_paper():

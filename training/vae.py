@@ -54,12 +54,13 @@ CKPT_FORMAT = "sumo-bev-vae/1"
 LOSS_PRESETS: dict[str, dict] = {
     # Paper eq. 7: weights 1 / 1 / 50 / 50, every term the plain NLL summed over an image's pixels.
     "paper": {"w_rec": 1.0, "w_plan": 1.0, "w_pred": 50.0, "w_kl": 50.0, "plan_pos_weight": 1.0,
-              "pred_pos_weight": 1.0},
-    # The paper's weights with the positive pixels of the sparse masks up-weighted: the plain plan
-    # NLL is cheapest with an empty mask (0.7 % of the pixels are path), so under "paper" the plan
-    # head predicts nothing for many epochs (README: "VAE loss").
-    "balanced": {"w_rec": 1.0, "w_plan": 1.0, "w_pred": 50.0, "w_kl": 50.0, "plan_pos_weight": 4.0,
-                 "pred_pos_weight": 2.0},
+              "pred_pos_weight": 1.0, "pos_weight_decay_epochs": 0.0},
+    # Under "paper" the plan head can predict an empty mask for many epochs (0.7 % of its pixels
+    # are path; measured: IoU 0 for 11 of 20 epochs). Here the positive mask pixels weigh 4x (plan)
+    # and 2x (pred) at first, decaying to 1 (plain NLL, calibrated) over 2 epochs, and the KL weight
+    # is 10 instead of 50 (a wider bottleneck). Measurements: README "VAE loss".
+    "balanced": {"w_rec": 1.0, "w_plan": 1.0, "w_pred": 50.0, "w_kl": 10.0, "plan_pos_weight": 4.0,
+                 "pred_pos_weight": 2.0, "pos_weight_decay_epochs": 2.0},
 }
 
 
@@ -86,8 +87,8 @@ class VAEConfig:
     """w2: weight of the ego plan term."""
     w_pred: float = 50.0
     """w3: weight of the other vehicles' prediction term."""
-    w_kl: float = 50.0
-    """w4: weight of KL(q(z|x) || N(0, I)) (a beta-VAE beta with reduction='sum')."""
+    w_kl: float = 10.0
+    """w4: weight of KL(q(z|x) || N(0, I)) (a beta-VAE beta with reduction='sum'). Paper: 50."""
     rec_likelihood: str = "bce"
     """RGB likelihood: 'bce' (Bernoulli cross-entropy on [0, 1] targets) or 'mse' (Gaussian, squared error)."""
     reduction: str = "sum"
@@ -96,6 +97,8 @@ class VAEConfig:
     """Weight of the positive (path) pixels in the plan cross-entropy (1 = the paper's plain NLL)."""
     pred_pos_weight: float = 2.0
     """Weight of the positive (occupied) pixels in the pred cross-entropy (1 = the paper's plain NLL)."""
+    pos_weight_decay_epochs: float = 2.0
+    """Epochs over which both positive-pixel weights decay linearly to 1 (0 = they stay constant)."""
     kl_warmup_steps: int = 0
     """Steps over which the KL weight ramps linearly from 0 to w_kl (0 = constant)."""
     batch_size: int = 64
@@ -177,6 +180,8 @@ class VAEConfig:
         need(self.batch_size >= 2, "batch_size", "must be >= 2 (batch norm)")
         need(self.epochs >= 1, "epochs", "must be >= 1")
         need(self.max_steps >= 0 and self.kl_warmup_steps >= 0, "max_steps/kl_warmup_steps", "must be >= 0")
+        need(math.isfinite(self.pos_weight_decay_epochs) and self.pos_weight_decay_epochs >= 0, "pos_weight_decay_epochs",
+             "must be a finite number >= 0")
         need(0.0 <= self.val_fraction < 1.0, "val_fraction", "must be in [0, 1)")
         need(0.0 < self.fraction <= 1.0, "fraction", "must be in (0, 1]")
         need(self.loader in ("auto", "memory", "stream"), "loader", f"must be auto/memory/stream, got {self.loader!r}")
@@ -196,10 +201,9 @@ PROFILES: dict[str, dict] = {
     "cpu": {
         "profile": "cpu",
         "channels": 16,        # ResNet-18 stages 16-32-64-128 instead of 64-128-256-512 (~16x fewer FLOPs)
-        "epochs": 20,          # 20k frames: ~17 min on 2 idle cores (~400 img/s). At 8 epochs the plan head had not
-                               # learned yet (validation plan IoU 0.0) and a linear probe could not read the
-                               # signal state from mu (85 % vs 93 % for always 'red')
+        "epochs": 8,           # 20k frames: ~7 min on 2 idle cores (~400 img/s)
         "lr": 1e-3,            # the small network trains faster at a larger step size
+        "lr_schedule": "cosine",
         "val_max_frames": 1024,
         "memory_limit_gb": 4.0,  # this machine's RAM is shared
     },
@@ -278,8 +282,11 @@ def _weights(cfg: VAEConfig) -> dict:
     return {"rec": cfg.w_rec, "plan": cfg.w_plan, "pred": cfg.w_pred, "kl": cfg.w_kl}
 
 
-def _pos_weights(cfg: VAEConfig) -> dict:
-    return {"plan": cfg.plan_pos_weight, "pred": cfg.pred_pos_weight}
+def _pos_weights(cfg: VAEConfig, step: int | None = None, steps_per_epoch: int = 1) -> dict:
+    """Positive-pixel weights at optimisation `step` (None = after any decay)."""
+    decay = cfg.pos_weight_decay_epochs * steps_per_epoch
+    left = 1.0 if decay <= 0 else 0.0 if step is None else max(0.0, 1.0 - step / decay)
+    return {"plan": 1.0 + (cfg.plan_pos_weight - 1.0) * left, "pred": 1.0 + (cfg.pred_pos_weight - 1.0) * left}
 
 
 def _lr_at(cfg: VAEConfig, step: int, total_steps: int) -> float:
@@ -404,6 +411,7 @@ class _Run:
         self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.weights = _weights(cfg)
         self.total_steps = 0          # set by the caller (cosine schedule)
+        self.steps_per_epoch = 1      # set by the caller (decay of the positive-pixel weights)
 
     def tensors(self, batch):
         return to_tensors(batch, self.device, self.channels_last)
@@ -416,7 +424,7 @@ class _Run:
         with _autocast(self.device, self.bf16):
             out = self.model(x)
         loss, terms = vae_loss(out, targets, self.weights, self.cfg.rec_likelihood, self.cfg.reduction,
-                               _kl_scale(self.cfg, step), _pos_weights(self.cfg))
+                               _kl_scale(self.cfg, step), _pos_weights(self.cfg, step, self.steps_per_epoch))
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.grad_clip > 0:
@@ -425,7 +433,7 @@ class _Run:
         return loss, terms
 
     @torch.no_grad()
-    def evaluate(self, arrays: dict, batch_size: int) -> dict:
+    def evaluate(self, arrays: dict, batch_size: int, step: int | None = None) -> dict:
         """Validation metrics with z = mu: per-head NLL, KL, weighted loss, IoU of masks, active units."""
         self.model.eval()
         n = len(arrays["bev"])
@@ -438,7 +446,7 @@ class _Run:
             with _autocast(self.device, self.bf16):
                 out = self.model(x, sample=False)
             loss, terms = vae_loss(out, targets, self.weights, self.cfg.rec_likelihood, self.cfg.reduction,
-                                   pos_weight=_pos_weights(self.cfg))
+                                   pos_weight=_pos_weights(self.cfg, step, self.steps_per_epoch))
             m = len(x)
             sums["loss"] = sums.get("loss", 0.0) + float(loss) * m
             for k, v in terms.items():
@@ -659,7 +667,7 @@ def _train(cfg: VAEConfig, out: Path, ck, ck_path: Path, device: torch.device, _
                 bar.close()
             done_epoch = (step - 1) // spe
             if val is not None:
-                res = run.evaluate(val, cfg.batch_size)
+                res = run.evaluate(val, cfg.batch_size, step)
                 res.update(epoch=done_epoch, step=step)
                 val_csv.write(res)
                 for k, v in res.items():
