@@ -161,7 +161,7 @@ def plot(rows: list[dict], scenario: str, path, metric: str = "reward", seeds: d
 
 def make_curves(runs_dir, out, metric: str = "reward", bins: int = 50) -> dict:
     """Find runs, bin, write the PNG(s) and the CSV; returns {'pngs', 'csv', 'runs'}."""
-    from evaluation.evaluate import write_csv_atomic
+    from sumo_bev.csvio import write_csv_atomic
 
     runs = find_runs(runs_dir)
     rows = binned_curves(runs, metric, bins)

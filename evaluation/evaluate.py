@@ -38,8 +38,6 @@ ceiling and floor rows to every table. ``--seed-base N`` evaluates on another se
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import os
 import sys
@@ -48,7 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sumo_bev.config import ConfigError, EnvConfig, merge
+from sumo_bev.config import ConfigError, EnvConfig, deep_merge, merge, parse_sets
+from sumo_bev.csvio import read_csv, write_csv_atomic
 from sumo_bev.env import SELF_SEED_LIMIT
 
 EVAL_SEED_BASE = SELF_SEED_LIMIT
@@ -96,22 +95,6 @@ def write_text_atomic(path, text: str):
     write_text(path, text, fsync=True)
 
 
-def write_csv_atomic(path, columns, rows):
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, columns, extrasaction="ignore")
-    w.writeheader()
-    w.writerows(rows)
-    write_text_atomic(path, buf.getvalue())
-
-
-def read_csv(path) -> list[dict]:
-    p = Path(path)
-    if not p.is_file():
-        return []
-    with p.open(newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def parse_vehicles(text) -> list[int]:
     if isinstance(text, (list, tuple)):
         vals = list(text)
@@ -124,30 +107,6 @@ def parse_vehicles(text) -> list[int]:
     if not out or any(v < 0 for v in out):
         raise ValueError(f"--vehicles: needs one or more counts >= 0, got {text!r}")
     return list(dict.fromkeys(out))
-
-
-def parse_sets(items) -> dict:
-    """``sim.episode_length_s=20`` -> {'sim': {'episode_length_s': 20}} (values read as YAML)."""
-    import yaml
-
-    out: dict = {}
-    for it in items or []:
-        if "=" not in it:
-            raise ConfigError(f"--set {it!r}: expected KEY=VALUE, e.g. sim.episode_length_s=30")
-        k, v = it.split("=", 1)
-        node = out
-        parts = [p for p in k.strip().split(".") if p]
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = yaml.safe_load(v)
-    return out
-
-
-def deep_merge(a: dict, b: dict) -> dict:
-    out = dict(a)
-    for k, v in (b or {}).items():
-        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 def _f(x) -> float:
@@ -529,12 +488,11 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
     seed_base = int(seed_base)
     import torch
 
+    from training.device import resolve_device
+
     if threads:
         torch.set_num_threads(int(threads))
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    elif str(device).startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"--device {device}: CUDA is not available")
+    device = str(resolve_device(device, "--device"))
     from sumo_bev.scenario import load as load_scenario
 
     load_scenario(scenario)  # fails early on an unknown scenario
@@ -723,7 +681,7 @@ def run_cli(a, style: str = "separate", title: str = "", extra_config: dict | No
         labels = (a.label + [None] * (len(policies) - len(a.policy))) if a.label else None
         encoders = (a.encoder + [None] * (len(policies) - len(a.policy))) if a.encoder else None
         res = evaluate(policies, a.out, seed_base=a.seed_base, seeds_as_runs=a.seeds_as_runs, scenario=a.scenario, vehicles=a.vehicles, runs=a.runs, episodes=a.episodes,
-                       aggressive=a.aggressive, control=a.control, env=parse_sets(a.set), labels=labels,
+                       aggressive=a.aggressive, control=a.control, env=parse_sets(a.set, "sim.episode_length_s=30"), labels=labels,
                        encoders=encoders, device=a.device, record=a.record, record_every=a.record_every,
                        record_scale=a.record_scale, workers=a.workers, threads=a.threads, progress=not a.no_progress,
                        style=style, title=title, extra_config=extra_config)

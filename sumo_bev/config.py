@@ -116,21 +116,46 @@ def from_dict(cls, data: dict, where: str = ""):
     return obj
 
 
+def deep_merge(base: dict, updates: dict, replaces=None) -> dict:
+    """A new dict: ``base`` with ``updates`` applied, nested dicts merged key by key (inputs unchanged).
+
+    ``replaces(v)``: true for an update dict that replaces the old section whole instead.
+    """
+    out = dict(base)
+    for k, v in (updates or {}).items():
+        if isinstance(v, dict) and replaces is not None and replaces(v):
+            out[k] = dict(v)
+        elif isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v, replaces)
+        else:
+            out[k] = v
+    return out
+
+
 def merge(obj, overrides: dict, where: str = ""):
-    """A copy of dataclass `obj` with nested `overrides` applied (validated like from_dict)."""
-    data = to_dict(obj)
+    """A copy of dataclass `obj` with nested `overrides` applied (validated like from_dict).
 
-    def deep(base, upd, path):
-        for k, v in upd.items():
-            if isinstance(v, dict) and "preset" in v:
-                base[k] = dict(v)  # a preset replaces the section's old values (from_dict fills it from the preset)
-            elif isinstance(v, dict) and isinstance(base.get(k), dict):
-                deep(base[k], v, f"{path}.{k}" if path else k)
-            else:
-                base[k] = v
-        return base
+    A section given with a ``preset`` replaces the section's old values (from_dict fills it from the preset).
+    """
+    return from_dict(type(obj), deep_merge(to_dict(obj), dict(overrides), lambda v: "preset" in v), where)
 
-    return from_dict(type(obj), deep(data, dict(overrides), where), where)
+
+def parse_sets(items, example: str = "") -> dict:
+    """Command-line ``--set KEY=VALUE`` items -> overrides dict; values read as YAML, dotted keys nest:
+    ``sim.episode_length_s=20`` -> {'sim': {'episode_length_s': 20}}. ConfigError for an item without '='."""
+    out: dict = {}
+    for it in items or []:
+        if "=" not in it:
+            raise ConfigError(f"--set {it!r}: expected KEY=VALUE" + (f", e.g. {example}" if example else ""))
+        k, v = it.split("=", 1)
+        parts = [p for p in k.strip().split(".") if p]
+        if not parts:
+            raise ConfigError(f"--set {it!r}: the KEY before '=' is empty")
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = yaml.safe_load(v)
+    return out
 
 
 def to_dict(obj) -> dict:

@@ -18,7 +18,6 @@ it also steers, by snapping a pure-pursuit command to the nearest discrete steer
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import sys
 import time
@@ -28,6 +27,7 @@ import numpy as np
 
 from .atomic import replacing
 from .channels import CHANNELS, to_rgb
+from .csvio import write_csv_atomic
 from .drivers import RuleDriver
 
 _GRID_COLS = 4
@@ -207,11 +207,7 @@ def main(argv=None) -> int:
         channels_png(observations[best], png, f"{env.scenario.name}, {args.vehicles} vehicles, step {rows[best]['step']} "
                                               f"(t = {rows[best]['time_s']:.1f} s), {env.cfg.bev.height}x{env.cfg.bev.width} BEV")
         csv_path = out / "episode.csv"
-        with replacing(csv_path) as tmp:
-            with open(tmp, "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=list(rows[0]))
-                w.writeheader()
-                w.writerows(rows)
+        write_csv_atomic(csv_path, list(rows[0]), rows)
         cfg_path = out / "config.yaml"
         write_yaml(env.cfg, cfg_path)  # atomic (temp + rename)
         stats = info["episode_stats"]

@@ -25,7 +25,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import random
 import sys
@@ -39,8 +38,10 @@ import torch
 from sumo_bev.atomic import replacing, torch_save as save_atomic
 from sumo_bev.bridge import SimulationError
 from sumo_bev.config import ConfigError, checker, from_dict, load_yaml, to_dict, write_yaml
+from sumo_bev.csvio import CSVLog
 from sumo_bev.scenario import ScenarioError
 
+from .device import resolve_device
 from .vector import WorkerDied, make_vector_env
 
 METHODS = {
@@ -154,14 +155,6 @@ class DQNConfig:
         return Path(self.vae_dir) / heads_name(METHODS[self.method][0]) / "vae.pt"
 
 
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"device: {name!r} requested but CUDA is not available")
-    return torch.device(name)
-
-
 def epsilon_at(cfg: DQNConfig, step: int) -> float:
     frac = min(1.0, step / max(1.0, cfg.eps_fraction * cfg.total_steps))
     return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
@@ -208,30 +201,6 @@ def env_kwargs(cfg: DQNConfig, vehicles: int) -> dict:
     if cfg.episode_length_s is not None:
         kw["sim"] = {**kw.get("sim", {}), "episode_length_s": cfg.episode_length_s}
     return dict(scenario=cfg.scenario, vehicles=vehicles, aggressive=cfg.aggressive, control=cfg.control, **kw)
-
-
-class CSVLog:
-    """Append-only CSV; on resume rows beyond the checkpoint's step are dropped."""
-
-    def __init__(self, path: Path, columns: list[str], keep_until_step: int | None):
-        self.path, self.columns = path, columns
-        rows = []
-        if keep_until_step is not None and path.is_file():
-            with path.open() as f:
-                rows = [r for r in csv.DictReader(f) if int(float(r["step"])) <= keep_until_step]
-        with path.open("w", newline="") as f:
-            w = csv.DictWriter(f, columns)
-            w.writeheader()
-            w.writerows(rows)
-        self.f = path.open("a", newline="")
-        self.w = csv.DictWriter(self.f, columns)
-
-    def write(self, row: dict):
-        self.w.writerow({k: row.get(k, "") for k in self.columns})
-        self.f.flush()
-
-    def close(self):
-        self.f.close()
 
 
 EPISODE_COLUMNS = ["step", "episode", "env", "reward", "length", "length_s", "success", "crash", "off_road", "timeout",
@@ -414,8 +383,6 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     finally:
         if bar is not None:
             bar.close()
-        ep_log.close()
-        tr_log.close()
         tb.close()
     checkpoint()
     if step >= cfg.total_steps:

@@ -22,20 +22,6 @@ import numpy as np
 import torch
 
 
-def load_vae(path, device="cpu"):
-    """(MultiHeadVAE in eval mode, VAEConfig) of a checkpoint (checks format and channel spec)."""
-    from sumo_bev.config import from_dict
-    from training.models import MultiHeadVAE
-    from training.vae import VAEConfig, load_checkpoint, stored_config
-
-    ck = load_checkpoint(path, map_location=device)
-    cfg = from_dict(VAEConfig, stored_config(ck["config"]), str(path))
-    c, h, w = ck["input_shape"]
-    model = MultiHeadVAE(tuple(cfg.heads), c, cfg.latent_dim, cfg.channels, h, w)
-    model.load_state_dict(ck["model"])
-    return model.to(device).eval().requires_grad_(False), cfg
-
-
 @torch.no_grad()
 def latent_stats(model, data_dir, cfg, frames: int = 4000, batch: int = 128, seed: int = 0):
     """mu and logvar (N, d) of up to `frames` evenly spaced training frames, and one reference BEV."""
@@ -76,7 +62,9 @@ def make_figures(checkpoint, data_dir, out_dir=None, frames: int = 4000, steps=(
 
     from sumo_bev.channels import INDEX
 
-    model, cfg = load_vae(checkpoint, device)
+    from training.vae import load_vae
+
+    model, cfg, _ = load_vae(checkpoint, device)
     out = Path(out_dir or Path(checkpoint).parent)
     out.mkdir(parents=True, exist_ok=True)
     mu, logvar, ref = latent_stats(model, data_dir, cfg, frames)

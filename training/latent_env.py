@@ -42,27 +42,15 @@ class FrozenRepresentation:
     """uint8 BEV (B, 11, H, W) -> float32 states (B, latent_dim [+1]) with a frozen VAE."""
 
     def __init__(self, checkpoint, use_hazard: bool = True, device: str = "cpu", hazard_scale: float | None = None):
-        from training.models import MultiHeadVAE
-        from training.vae import VAEConfig, load_checkpoint, stored_config
-        from sumo_bev.config import from_dict
+        from training.vae import load_vae
 
         path = Path(checkpoint)
-        if not path.is_file():
-            raise FileNotFoundError(f"encoder checkpoint not found: {path}")
         self.device = torch.device(device)
-        ck = load_checkpoint(path, map_location=self.device)
-        try:
-            channels.check_spec(ck.get("channel_spec"), str(path))
-        except ValueError as e:
-            raise ValueError(str(e)) from None
-        cfg = from_dict(VAEConfig, stored_config(ck["config"]), str(path))
-        c, h, w = ck["input_shape"]
-        heads = tuple(cfg.heads) if not isinstance(cfg.heads, str) else tuple(cfg.heads.split(","))
+        model, cfg, ck = load_vae(path, self.device)
+        heads = model.heads
         if use_hazard and "pred" not in heads:
             raise ValueError(f"{path}: the hazard needs a prediction head, but this VAE has heads {list(heads)}")
-        model = MultiHeadVAE(heads, c, cfg.latent_dim, cfg.channels, h, w)
-        model.load_state_dict(ck["model"])
-        model.to(self.device).eval().requires_grad_(False)
+        c, h, w = ck["input_shape"]
         self.encoder = model.encoder
         self.pred_head = model.decoders["pred"] if use_hazard else None
         self.use_hazard = use_hazard

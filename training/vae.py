@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import csv
 import json
 import math
 import random
@@ -37,14 +36,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
 from sumo_bev.atomic import replacing, torch_save
 from sumo_bev import channels as ch
-from sumo_bev.config import ConfigError, checker, from_dict, load_yaml, merge, to_dict, write_yaml
+from sumo_bev.csvio import CSVLog
+from sumo_bev.config import ConfigError, checker, from_dict, load_yaml, merge, parse_sets, to_dict, write_yaml
 
 from .data import (BEVDataset, DatasetError, evenly_spaced, keys_for_heads, make_loader, split_episodes,
                    to_tensors)
+from .device import resolve_device
 from .models import Encoder, MultiHeadVAE, check_heads, count_parameters, vae_loss
 
 CKPT_FORMAT = "sumo-bev-vae/1"
@@ -238,15 +238,6 @@ def make_config(profile: str | None = "cpu", file=None, **overrides) -> VAEConfi
 # --------------------------------------------------------------------------------------
 
 
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(name)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"device: {name!r} requested but CUDA is not available (torch {torch.__version__})")
-    return dev
-
-
 def resolve_precision(cfg: VAEConfig, device: torch.device) -> tuple[bool, bool]:
     """(use bf16 autocast, use channels_last) for this config on this device."""
     if cfg.amp == "auto":
@@ -340,6 +331,29 @@ def _build_model(cfg: VAEConfig, in_channels: int, height: int, width: int) -> M
     return MultiHeadVAE(cfg.heads, in_channels, cfg.latent_dim, cfg.channels, height, width)
 
 
+def checkpoint_config(ck: dict, path) -> VAEConfig:
+    """The VAEConfig a loaded checkpoint was trained with (:func:`stored_config` applied: a
+    checkpoint from before loss presets reads as the paper loss); errors name ``path``."""
+    return from_dict(VAEConfig, stored_config(ck["config"]), str(path))
+
+
+def load_vae(path, device="cpu") -> tuple[MultiHeadVAE, VAEConfig, dict]:
+    """``(MultiHeadVAE in eval mode without gradients on device, VAEConfig, checkpoint dict)`` of a
+    checkpoint (checkpoint.pt or vae.pt); format and channel spec checked as :func:`load_checkpoint` does.
+
+    The one place a VAE checkpoint becomes a model (:func:`load_encoder`, ``training.latent``,
+    ``training.latent_env.FrozenRepresentation``).
+    """
+    device = torch.device(device) if not isinstance(device, torch.device) else device
+    ck = load_checkpoint(path, map_location=device)
+    cfg = checkpoint_config(ck, path)
+    c, h, w = ck["input_shape"]
+    model = _build_model(cfg, c, h, w)
+    model.load_state_dict(ck["model"])
+    model.to(device).eval().requires_grad_(False)
+    return model, cfg, ck
+
+
 def load_encoder(path, device="cpu"):
     """Frozen encoder of a checkpoint (checkpoint.pt or vae.pt): ``(encoder in eval mode, VAEConfig, channel_spec)``.
 
@@ -347,16 +361,8 @@ def load_encoder(path, device="cpu"):
     else ValueError naming the file. The encoder maps float (N, 11, H, W) in [0, 1] to
     (mu, logvar); use :func:`encode` for uint8 observations.
     """
-    device = torch.device(device) if not isinstance(device, torch.device) else device
-    ck = load_checkpoint(path, map_location=device)
-    cfg = from_dict(VAEConfig, stored_config(ck["config"]), str(path))
-    c, h, w = ck["input_shape"]
-    enc = Encoder(c, cfg.latent_dim, cfg.channels, h, w)
-    prefix = "encoder."
-    state = {k[len(prefix):]: v for k, v in ck["model"].items() if k.startswith(prefix)}
-    enc.load_state_dict(state)
-    enc.to(device).eval().requires_grad_(False)
-    return enc, cfg, ck["channel_spec"]
+    model, cfg, ck = load_vae(path, device)
+    return model.encoder, cfg, ck["channel_spec"]
 
 
 def write_untrained_checkpoint(path, heads=("rec", "plan", "pred"), profile: str = "cpu", height: int = 64,
@@ -477,31 +483,6 @@ def _check_resume_config(ck_cfg: dict, cfg: VAEConfig, path: Path):
                           f"use the same settings or a new --out directory")
 
 
-class _CSV:
-    """Append-only CSV whose rows past a step can be dropped (for resume after a kill)."""
-
-    def __init__(self, path: Path, columns: list[str], truncate_after_step: int | None):
-        self.path, self.columns = path, columns
-        rows = []
-        if path.is_file() and truncate_after_step is not None:
-            with open(path, newline="") as f:
-                rd = csv.DictReader(f)
-                if rd.fieldnames == columns:
-                    rows = [r for r in rd if int(float(r["step"])) <= truncate_after_step]
-        with open(path, "w", newline="") as f:
-            w = csv.DictWriter(f, columns)
-            w.writeheader()
-            w.writerows(rows)
-
-    def write(self, row: dict):
-        with open(self.path, "a", newline="") as f:
-            csv.DictWriter(f, self.columns).writerow({k: _fmt(row.get(k, "")) for k in self.columns})
-
-
-def _fmt(v):
-    return f"{v:.6g}" if isinstance(v, float) else v
-
-
 def train(cfg: VAEConfig, out_dir, resume: bool | None = None, _kill_at_step: int | None = None) -> dict:
     """Train; returns a summary dict. ``resume``: None = resume if OUT/checkpoint.pt exists,
     True = require it, False = refuse to overwrite an existing checkpoint.
@@ -602,10 +583,10 @@ def _train(cfg: VAEConfig, out: Path, ck, ck_path: Path, device: torch.device, _
         save_atomic(obj, path)
 
     term_names = list(heads) + ["kl"]
-    train_csv = _CSV(out / "train.csv", ["step", "epoch", "loss"] + term_names + ["kl_scale", "lr", "img_per_s"],
-                     step if ck is not None else None)
+    train_csv = CSVLog(out / "train.csv", ["step", "epoch", "loss"] + term_names + ["kl_scale", "lr", "img_per_s"],
+                       step if ck is not None else None, float_format=".6g")
     val_cols = ["epoch", "step", "loss"] + term_names + [f"{h}_iou" for h in ("plan", "pred") if h in heads] + ["active_units"]
-    val_csv = _CSV(out / "val.csv", val_cols, step if ck is not None else None)
+    val_csv = CSVLog(out / "val.csv", val_cols, step if ck is not None else None, float_format=".6g")
     from torch.utils.tensorboard import SummaryWriter
     tb = SummaryWriter(str(out / "tb"), purge_step=step if ck is not None else None)
     try:
@@ -876,16 +857,6 @@ def bench(data_dir=None, steps: int = 60, profile: str = "cpu", block: int = 10,
 # --------------------------------------------------------------------------------------
 
 
-def _parse_set(items) -> dict:
-    out = {}
-    for it in items or []:
-        if "=" not in it:
-            raise ConfigError(f"--set {it!r}: expected KEY=VALUE")
-        k, v = it.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
-    return out
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m training.vae", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -913,7 +884,7 @@ def main(argv=None) -> int:
     p.add_argument("--bench-steps", type=int, default=60)
     a = p.parse_args(argv)
     try:
-        over = _parse_set(a.set)
+        over = parse_sets(a.set)
         for name in ("heads", "fraction", "device", "epochs", "max_steps", "batch_size", "lr", "channels",
                      "latent_dim", "seed", "loader", "data"):
             v = getattr(a, name)
@@ -930,7 +901,7 @@ def main(argv=None) -> int:
         ck_path = Path(a.out) / "checkpoint.pt"
         if ck_path.is_file() and a.profile is None and a.config is None:
             # resuming without restating the settings: start from the checkpoint's configuration
-            base = from_dict(VAEConfig, load_checkpoint(ck_path)["config"], str(ck_path))
+            base = checkpoint_config(load_checkpoint(ck_path), ck_path)
             cfg = merge(base, over)
         else:
             cfg = make_config(a.profile, a.config, **over)
