@@ -13,8 +13,7 @@ import numpy as np
 
 from .atomic import write_text
 from .config import EnvConfig
-from .geometry import centre_from_front, front_from_centre, sumo_angle_from_yaw, yaw_from_sumo_angle
-from .raster import Boxes
+from .geometry import Boxes, centre_from_front, front_from_centre, sumo_angle_from_yaw, yaw_from_sumo_angle
 from .scenario import Scenario, cache_subdir, sumo_binary
 from .traffic import vtypes_xml
 
@@ -43,12 +42,16 @@ def sumo_errors(args: list[str], timeout_s: float = 30.0) -> str:
 
 
 class SumoBridge:
-    """One libsumo simulation of a scenario."""
+    """One libsumo simulation of a scenario.
+
+    ``self.libsumo`` is the libsumo module (the TraCI API in-process: ``.vehicle``,
+    ``.simulation``, ``.trafficlight``, ...) for the callers that query SUMO directly.
+    """
 
     def __init__(self, scenario: Scenario, cfg: EnvConfig):
         import libsumo
 
-        self.traci = libsumo
+        self.libsumo = libsumo
         self.scenario = scenario
         self.cfg = cfg
         xml = "<additional>\n" + vtypes_xml(cfg.traffic, "    ", cfg.ego.length_m, cfg.ego.width_m) + "\n</additional>\n"
@@ -82,9 +85,9 @@ class SumoBridge:
         args = self.sumo_args(seed)
         try:
             if self.running:
-                self.traci.load(args[1:])
+                self.libsumo.load(args[1:])
             else:
-                self.traci.start(args)
+                self.libsumo.start(args)
         except Exception as e:  # libsumo raises TraCIException / FatalTraCIError
             self.running = False
             why = sumo_errors(args) or str(e)
@@ -98,7 +101,7 @@ class SumoBridge:
         global _active
         if self.running:
             try:
-                self.traci.close()
+                self.libsumo.close()
             except Exception:
                 pass
             self.running = False
@@ -113,7 +116,7 @@ class SumoBridge:
         that way crashed libsumo 1.28 (segfault) with the sublane model. Crashes that
         involve the ego are left alone; the ego's collisions are judged by events.py.
         """
-        t = self.traci
+        t = self.libsumo
         t.simulationStep()
         crashes = t.simulation.getCollisions()
         if crashes:
@@ -130,14 +133,14 @@ class SumoBridge:
                             pass
 
     def time(self) -> float:
-        return self.traci.simulation.getTime()
+        return self.libsumo.simulation.getTime()
 
     def vehicle_ids(self) -> list[str]:
-        return list(self.traci.vehicle.getIDList())
+        return list(self.libsumo.vehicle.getIDList())
 
     def others(self, ids: list[str]) -> tuple[list[str], Boxes]:
         """Ids and centre poses of every vehicle but the ego."""
-        v = self.traci.vehicle
+        v = self.libsumo.vehicle
         others = [i for i in ids if i != EGO_ID]
         n = len(others)
         if n == 0:
@@ -162,7 +165,7 @@ class SumoBridge:
         Call right after start(): the program then runs on from that point (phase and its
         remaining duration set through libsumo).
         """
-        tl = self.traci.trafficlight
+        tl = self.libsumo.trafficlight
         out = {}
         for t in sorted(self.scenario_tls):
             logic = next((lg for lg in tl.getAllProgramLogics(t) if lg.programID == tl.getProgram(t)), None)
@@ -182,18 +185,18 @@ class SumoBridge:
         return out
 
     def tls_states(self) -> dict[str, str]:
-        tl = self.traci.trafficlight
+        tl = self.libsumo.trafficlight
         return {t: tl.getRedYellowGreenState(t) for t in self.scenario_tls}
 
     @property
     def scenario_tls(self) -> list[str]:
-        return list(self.traci.trafficlight.getIDList())
+        return list(self.libsumo.trafficlight.getIDList())
 
     # ---- ego ------------------------------------------------------------------------
     def add_ego(self, route_edges: list[str], lane_index: int, pos: float, speed: float):
-        v = self.traci.vehicle
+        v = self.libsumo.vehicle
         try:
-            self.traci.route.add("ego_route", route_edges)
+            self.libsumo.route.add("ego_route", route_edges)
             v.add(EGO_ID, "ego_route", typeID="ego_type", depart="now", departLane=str(lane_index),
                   departPos=f"{pos:.2f}", departSpeed=f"{speed:.2f}")
             v.setSpeedMode(EGO_ID, 0)
@@ -208,7 +211,7 @@ class SumoBridge:
         needs them (laneChangeMode 513: strategic, respecting others), so it keeps the lanes
         of the env's route centre line.
         """
-        v = self.traci.vehicle
+        v = self.libsumo.vehicle
         v.setSpeedMode(EGO_ID, 31)
         v.setLaneChangeMode(EGO_ID, 513)
         v.setMinGap(EGO_ID, min_gap)
@@ -216,7 +219,7 @@ class SumoBridge:
 
     def ego_state(self) -> tuple[np.ndarray, float, float]:
         """(centre pose (x, y, yaw) in the world frame, speed m/s, acceleration m/s^2) of the ego as SUMO has it."""
-        v = self.traci.vehicle
+        v = self.libsumo.vehicle
         yaw = float(yaw_from_sumo_angle(v.getAngle(EGO_ID)))
         c = centre_from_front(np.asarray(v.getPosition(EGO_ID), dtype=np.float64), yaw, v.getLength(EGO_ID))
         return np.array([c[0], c[1], yaw]), float(v.getSpeed(EGO_ID)), float(v.getAcceleration(EGO_ID))
@@ -227,7 +230,7 @@ class SumoBridge:
     def place_ego(self, pose, speed: float, length: float):
         """Put the ego exactly at `pose` (centre, world frame) for the next step (moveToXY, keepRoute=2)."""
         front = front_from_centre(np.asarray(pose[:2]), float(pose[2]), length)
-        v = self.traci.vehicle
+        v = self.libsumo.vehicle
         v.moveToXY(EGO_ID, "", -1, float(front[0]), float(front[1]), sumo_angle_from_yaw(float(pose[2])), 2)
         v.setPreviousSpeed(EGO_ID, float(speed))
 
@@ -236,7 +239,7 @@ class SumoBridge:
         d2 = (boxes.poses[:, 0] - xy[0]) ** 2 + (boxes.poses[:, 1] - xy[1]) ** 2 if len(boxes) else np.zeros(0)
         for i in np.nonzero(d2 < radius * radius)[0]:
             try:
-                self.traci.vehicle.remove(ids[i])
+                self.libsumo.vehicle.remove(ids[i])
             except Exception:
                 pass
 
@@ -256,9 +259,9 @@ class SumoBridge:
         gap = -fwd - 0.5 * (length + boxes.length)
         for i in np.nonzero((fwd < 0) & (np.abs(lat) < 4.0) & (gap < 120.0))[0]:
             try:  # (it may be gone already, e.g. removed by remove_near)
-                v = self.traci.vehicle.getSpeed(ids[i])
+                v = self.libsumo.vehicle.getSpeed(ids[i])
                 if gap[i] < v * v / (2 * decel) + v * reaction_s + margin_m:
-                    self.traci.vehicle.remove(ids[i])
-            except self.traci.TraCIException:
+                    self.libsumo.vehicle.remove(ids[i])
+            except self.libsumo.TraCIException:
                 pass
 

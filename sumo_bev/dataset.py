@@ -39,7 +39,7 @@ from .config import (BEVConfig, ConfigError, EnvConfig, SimConfig, TrafficConfig
 from .dataset_format import (COMPRESSIONS, FORMAT, MANIFEST, DatasetError, check_dataset, load_manifest,  # noqa: F401
                              new_manifest, open_shard, read_rows, read_shard_entry, shard_name, verify_shard, write_manifest,
                              write_shard)
-from .raster import Boxes
+from .geometry import Boxes
 from .traffic import NORMAL_DRIVER
 
 @dataclass
@@ -150,12 +150,12 @@ class EpisodeRunner:
         b.start(seed)
         traffic = start_traffic(b, self.nm, self.scenario.spec.traffic, self.env_cfg.traffic, rng, cfg.warmup_s, self.dt)
         route = traffic.route_edges[int(rng.integers(len(traffic.route_edges)))]
-        b.traci.route.add("ego_route", route)
-        b.traci.vehicle.add(EGO_ID, "ego_route", typeID=NORMAL, depart="now", departLane="best",
+        b.libsumo.route.add("ego_route", route)
+        b.libsumo.vehicle.add(EGO_ID, "ego_route", typeID=NORMAL, depart="now", departLane="best",
                             departPos="random_free", departSpeed="max")
         rec = Recording(self.scenario.name, seed, list(route))
         codes: dict[str, int] = {}
-        v = b.traci.vehicle
+        v = b.libsumo.vehicle
         max_steps = int(round(cfg.episode_s / self.dt))
         waited = 0
         while len(rec.ego) < max_steps:

@@ -125,7 +125,7 @@ class RuleDriver:
         near = np.nonzero(np.hypot(pos[:, 0] - ego.x, pos[:, 1] - ego.y) < c.look_ahead_m + 20.0)[0]
         if not len(near):
             return out
-        v = env.bridge.traci.vehicle
+        v = env.bridge.libsumo.vehicle
         speed = np.array([v.getSpeed(ids[k]) for k in near])
         yaw = boxes.poses[near, 2]
         d, s = _project_many(route, pos[near], s_e - 15.0, s_e + c.look_ahead_m)

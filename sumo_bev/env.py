@@ -30,9 +30,9 @@ from .channels import CHANNELS, to_rgb
 from .config import ConfigError, EnvConfig, merge
 from .ego import EgoState, action_table, pure_pursuit, step_bicycle
 from .events import EventDetector
-from .geometry import front_from_centre, wrap_angle
+from .geometry import Boxes, front_from_centre, wrap_angle
 from .netmap import NetMap
-from .raster import BEVRenderer, Boxes
+from .raster import BEVRenderer
 from .scenario import Scenario, load
 from .traffic import check_capacity, start_traffic
 
@@ -42,6 +42,9 @@ SIGNAL_STREAM = 7
 """Second entry of the seed sequence [episode_seed, SIGNAL_STREAM] that draws the signal offsets."""
 SELF_SEED_LIMIT = 2**30
 """Episode seeds the env draws itself lie in [0, 2**30); evaluation uses seeds from 2**30 up (disjoint)."""
+INSERT_CLEARANCE_M = 8.0
+"""At reset, background vehicles whose centre is within the ego length + this many metres of the
+ego's start point are removed before the ego is inserted."""
 
 
 class SumoBEVEnv(gym.Env):
@@ -138,7 +141,7 @@ class SumoBEVEnv(gym.Env):
         # make room and insert the ego: moveToXY inserts a vehicle that SUMO has not yet departed
         ids = self.bridge.vehicle_ids()
         oids, boxes = self.bridge.others(ids)
-        self.bridge.remove_near(p, e.length_m + 8.0, oids, boxes)
+        self.bridge.remove_near(p, e.length_m + INSERT_CLEARANCE_M, oids, boxes)
         self.bridge.remove_unstoppable_behind(self.ego.pose, e.length_m, oids, boxes)
         self.bridge.add_ego(edges, self.nm.lanes[lane_id].index, start_pos, e.initial_speed)
         self.bridge.place_ego(self.ego.pose, self.ego.speed, e.length_m)

@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .geometry import Polyline, obb_overlap, segments_intersect
+from .geometry import Boxes, Polyline, obb_overlap, segments_intersect
 from .netmap import NetMap
-from .raster import Boxes, StaticMap
+from .raster import StaticMap
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""Plane geometry shared by the bridge, the rasteriser and the event detectors.
+"""Plane geometry shared by the bridge, the rasteriser and the event detectors, and
+:class:`Boxes`, the oriented vehicle boxes they pass between them.
 
 Conventions (used everywhere in sumo_bev):
 - World frame: SUMO's network coordinates, x east, y north, metres.
@@ -11,6 +12,7 @@ Conventions (used everywhere in sumo_bev):
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -62,6 +64,31 @@ def box_corners(poses, length, width):
     out[:, :, 0] = poses[:, 0:1] + fx * c - ly * s
     out[:, :, 1] = poses[:, 1:2] + fx * s + ly * c
     return out
+
+
+@dataclass
+class Boxes:
+    """Oriented boxes at one time: centres (N,3) x, y, yaw (world frame) and sizes (N,) in metres."""
+
+    poses: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+
+    @staticmethod
+    def empty() -> "Boxes":
+        return Boxes(np.zeros((0, 3)), np.zeros(0), np.zeros(0))
+
+    def __len__(self):
+        return len(self.poses)
+
+    def shrunk_corners(self, shrink: float) -> np.ndarray:
+        """(N,4,2) world corners of the boxes made `shrink` m shorter and narrower (cached per value)."""
+        cache = self.__dict__.setdefault("_corners", {})
+        c = cache.get(shrink)
+        if c is None:
+            c = cache[shrink] = box_corners(self.poses, np.maximum(self.length - shrink, 0.5 * shrink),
+                                            np.maximum(self.width - shrink, 0.5 * shrink))
+        return c
 
 
 def obb_overlap(ego_pose, ego_length, ego_width, poses, lengths, widths):

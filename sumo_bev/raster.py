@@ -13,7 +13,6 @@ coordinates. The ego centre sits at column ``side_m / mpp`` and row ``ahead_m / 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from functools import lru_cache
 
 import cv2
@@ -21,37 +20,27 @@ import numpy as np
 
 from .channels import CHANNELS, INDEX, TL_CHANNEL
 from .config import BEVConfig
-from .geometry import box_corners
+from .geometry import Boxes, box_corners
 from .netmap import NetMap
 
 SHIFT = 4  # sub-pixel bits for cv2 drawing
 SCALE = float(1 << SHIFT)
 MAX_STATIC_PIXELS = 60_000_000
-
-
-@dataclass
-class Boxes:
-    """Oriented boxes at one time: centres (N,3) x, y, yaw (world frame) and sizes (N,) in metres."""
-
-    poses: np.ndarray
-    length: np.ndarray
-    width: np.ndarray
-
-    @staticmethod
-    def empty() -> "Boxes":
-        return Boxes(np.zeros((0, 3)), np.zeros(0), np.zeros(0))
-
-    def __len__(self):
-        return len(self.poses)
-
-    def shrunk_corners(self, shrink: float) -> np.ndarray:
-        """(N,4,2) world corners of the boxes made `shrink` m shorter and narrower (cached per value)."""
-        cache = self.__dict__.setdefault("_corners", {})
-        c = cache.get(shrink)
-        if c is None:
-            c = cache[shrink] = box_corners(self.poses, np.maximum(self.length - shrink, 0.5 * shrink),
-                                            np.maximum(self.width - shrink, 0.5 * shrink))
-        return c
+"""Largest static map (pixels) a network may need; beyond it the BEV must be coarser."""
+STATIC_MARGIN_M = 5.0
+"""Metres of static map beyond the farthest point of the BEV window (its radius) around the net."""
+STATIC_LINE_PX = 2
+"""Lane line and lane centre thickness in static-map pixels (half a BEV pixel each: one BEV pixel)."""
+CULL_MARGIN_M = 8.0
+"""Metres beyond the window radius within which a vehicle centre may still reach into the window."""
+ROUTE_THICKNESS_M = 3.2
+"""Width of the drawn route, metres (about a lane)."""
+SIGNAL_THICKNESS_M = 1.0
+"""Width of a drawn signal path, metres (at least one pixel); stop lines get one pixel more."""
+HISTORY_FADE_MIN = 96
+"""Intensity of the oldest history frame; the newest is 255."""
+SIGNAL_CACHE_SIZE = 1024
+"""Signal-state combinations whose drawing lists are cached before the cache is cleared."""
 
 
 class StaticMap:
@@ -78,9 +67,8 @@ class StaticMap:
             cv2.fillConvexPoly(road, self._px(quad), 255, cv2.LINE_AA, SHIFT)
         for poly in nm.junction_shapes:
             cv2.fillPoly(road, [self._px(poly)], 255, cv2.LINE_AA, SHIFT)
-        thick = 2  # one BEV pixel: the map is rendered at half the BEV pixel size
-        cv2.polylines(lines, [self._px(p) for p in nm.lane_boundaries()], False, 255, thick, cv2.LINE_AA, SHIFT)
-        cv2.polylines(centres, [self._px(p) for p in nm.lane_centres()], False, 255, thick, cv2.LINE_AA, SHIFT)
+        cv2.polylines(lines, [self._px(p) for p in nm.lane_boundaries()], False, 255, STATIC_LINE_PX, cv2.LINE_AA, SHIFT)
+        cv2.polylines(centres, [self._px(p) for p in nm.lane_centres()], False, 255, STATIC_LINE_PX, cv2.LINE_AA, SHIFT)
         self.image[..., 0], self.image[..., 1], self.image[..., 2] = road, lines, centres
         self.road = road
 
@@ -116,8 +104,8 @@ class BEVRenderer:
         self.H, self.W = cfg.height, cfg.width
         self.mpp = cfg.metres_per_pixel
         radius = math.hypot(max(cfg.ahead_m, cfg.behind_m), cfg.side_m)
-        self.cull_radius = radius + 8.0  # metres: anything farther cannot touch the window
-        self.static = static_map(str(nm.net_file), self.mpp / 2.0, radius + 5.0)
+        self.cull_radius = radius + CULL_MARGIN_M  # metres: a vehicle centre farther cannot touch the window
+        self.static = static_map(str(nm.net_file), self.mpp / 2.0, radius + STATIC_MARGIN_M)
         self._w2s = self.static.world_to_continuous()
         # signal links: path through the junction and stop line, flattened for one transform per frame
         stop_of_lane = {ln: i for i, ln in enumerate(nm.stop_lanes)}
@@ -133,8 +121,8 @@ class BEVRenderer:
         self._tl_index = {tls: [] for tls in nm.tls_ids}
         for k, link in enumerate(nm.tls_links):
             self._tl_index[link.tls].append((k, link.index))
-        self.tl_thickness = max(1, int(round(1.0 / self.mpp)))
-        self.route_thickness_m = 3.2
+        self.tl_thickness = max(1, int(round(SIGNAL_THICKNESS_M / self.mpp)))
+        self.route_thickness_m = ROUTE_THICKNESS_M
         self._ego_cache: dict = {}
 
     # ---- transforms -------------------------------------------------------------
@@ -281,7 +269,7 @@ class BEVRenderer:
                     paths, stops = lists.setdefault(ch, ([], []))
                     paths.append(self._tl_path_sl[k])
                     stops.append(self._tl_stop_sl[k])
-        if len(self._tl_cache) > 1024:
+        if len(self._tl_cache) > SIGNAL_CACHE_SIZE:
             self._tl_cache.clear()
         self._tl_cache[key] = lists
         return lists
@@ -298,7 +286,7 @@ class BEVRenderer:
 
 
 def _fade(k: int, n: int) -> int:
-    """Intensity of history frame k of n (oldest first): 96 for the oldest up to 255 for the newest."""
+    """Intensity of history frame k of n (oldest first): HISTORY_FADE_MIN for the oldest up to 255 for the newest."""
     if n <= 1:
         return 255
-    return int(round(96 + (255 - 96) * k / (n - 1)))
+    return int(round(HISTORY_FADE_MIN + (255 - HISTORY_FADE_MIN) * k / (n - 1)))

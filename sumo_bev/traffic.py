@@ -61,7 +61,7 @@ def start_traffic(bridge, nm: NetMap, spawn, tc: TrafficConfig, rng: np.random.G
 
     spawn: the scenario's SpawnSpec (entries, exits); dt: SUMO step length, seconds.
     """
-    traffic = BackgroundTraffic(bridge.traci, nm, spawn.entries, spawn.exits, tc, rng)
+    traffic = BackgroundTraffic(bridge.libsumo, nm, spawn.entries, spawn.exits, tc, rng)
     traffic.fill()
     bridge.step()
     for _ in range(int(round(warmup_s / dt))):

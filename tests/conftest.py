@@ -82,9 +82,9 @@ def park_vehicle(env, vid: str, centre_xy, yaw: float, length: float = 4.5, type
     bumper, SUMO angle) with keepRoute=2 so SUMO puts it on whatever lane is there,
     junction-internal lanes included. It enters the simulation at the next step.
     """
-    v = env.bridge.traci.vehicle
+    v = env.bridge.libsumo.vehicle
     rid = f"r_{vid}"
-    env.bridge.traci.route.add(rid, list(env.route_edges))
+    env.bridge.libsumo.route.add(rid, list(env.route_edges))
     v.add(vid, rid, typeID=type_id, depart="now", departLane="0", departPos="1", departSpeed="0")
     v.setSpeed(vid, 0.0)
     v.setLaneChangeMode(vid, 0)

@@ -82,7 +82,7 @@ def test_red_crossings_inside_a_repeat_are_all_counted(make_env):
     env = make_env("intersection5", vehicles=0, control="speed", decision_s=2.0,
                    sim={"episode_length_s": 30.0, "warmup_s": 1.0, "random_signal_offset": False})
     env.reset(seed=1)
-    tl = env.bridge.traci.trafficlight
+    tl = env.bridge.libsumo.trafficlight
     tl.setPhase("C", 3)  # another approach's green: the ego's stop line stays red
     tl.setPhaseDuration("C", 60.0)
     total_red = 0
@@ -111,7 +111,7 @@ def test_signal_offset_from_episode_seed(make_env):
     fixed.reset(seed=21)
     assert fixed.signal_offsets == {}
     # the program's own start: a0 green for the first 14 s, so after the 3 s warm-up the state is phase 0
-    assert fixed.bridge.traci.trafficlight.getPhase("C") == 0
+    assert fixed.bridge.libsumo.trafficlight.getPhase("C") == 0
 
 
 def test_reward_presets():
@@ -180,7 +180,7 @@ def test_rule_driver_stops_at_a_red(make_env, policy):
     env = make_env("intersection5", vehicles=0, control="speed",
                    sim={"episode_length_s": 25.0, "warmup_s": 1.0, "random_signal_offset": False})
     obs, _ = env.reset(seed=4)
-    tl = env.bridge.traci.trafficlight
+    tl = env.bridge.libsumo.trafficlight
     tl.setPhase("C", 3)
     tl.setPhaseDuration("C", 60.0)  # red for the ego all episode
     pol = load_policy(policy, control="speed")

@@ -17,7 +17,7 @@ from sumo_bev import channels
 from sumo_bev.config import BEVConfig, to_dict
 from sumo_bev.dataset import (DatasetConfig, DatasetError, EpisodeRunner, Recording, build, build_shard, inspect,
                               load_manifest)
-from sumo_bev.raster import Boxes
+from sumo_bev.geometry import Boxes
 
 TINY = dict(scenarios=["intersection5"], episodes_per_shard=1, vehicles=20, episode_s=8.0, warmup_s=5.0, frame_every=4)
 

@@ -302,7 +302,7 @@ def test_second_open_env_in_one_process_is_refused():
         # the first one still owns libsumo and works
         _, _, term, trunc, info = first.step(COAST)
         assert first.scenario.name == "intersection4" and info["vehicles"] <= 3
-        assert first.bridge.traci.simulation.getNetBoundary()[1][0] == pytest.approx(250.0)
+        assert first.bridge.libsumo.simulation.getNetBoundary()[1][0] == pytest.approx(250.0)
     finally:
         second.close()
         first.close()
@@ -310,10 +310,11 @@ def test_second_open_env_in_one_process_is_refused():
 
 @pytest.mark.timeout(60)
 def test_start_must_not_be_doomed_by_traffic_from_behind(make_env):
-    """Known bug (env.py, reset): the ego enters at standstill and only vehicles within
-    length + 8 m of it are removed, so a car 11-14 m behind in the same lane at 13-14 m/s
-    cannot stop and rear-ends it within the first second, whatever the agent does.
-    Seen on intersection4 with 50 vehicles for seeds 8 and 17 of 0..19."""
+    """Regression: the ego enters at standstill; when only the vehicles within the insertion
+    clearance were removed, a car 11-14 m behind in the same lane at 13-14 m/s could not stop
+    and rear-ended it within the first second, whatever the agent did (intersection4, 50
+    vehicles, seeds 8 and 17 of 0..19). reset() now also removes the vehicles behind that
+    cannot stop (SumoBridge.remove_unstoppable_behind)."""
     env = make_env("intersection4", vehicles=50, aggressive=0.0)
     doomed = []
     for seed in range(20):

@@ -10,8 +10,7 @@ import pytest
 from conftest import ACCEL, BRAKE, COAST, RIGHT, S_COAST, ahead_of_ego, ego_frame, lane_point, park_vehicle
 from sumo_bev.config import RewardConfig
 from sumo_bev.events import collisions
-from sumo_bev.geometry import Polyline, centre_from_front, yaw_from_sumo_angle
-from sumo_bev.raster import Boxes
+from sumo_bev.geometry import Boxes, Polyline, centre_from_front, yaw_from_sumo_angle
 
 pytestmark = pytest.mark.usefixtures("one_simulation")
 
@@ -57,7 +56,7 @@ def test_collision_with_a_parked_car_ahead_on_the_lane(make_env, seed):
     ev = info["events"]
     assert ev["collision"] and ev["collided_with"] == ["parked"]
     assert gap <= 0 and gap > -(info["speed"] * 0.1 + 1e-9)  # contact happened in this very step
-    assert env.bridge.traci.vehicle.getLaneID("ego") == env.route_edges[0] + "_0"  # on the lane, not the junction
+    assert env.bridge.libsumo.vehicle.getLaneID("ego") == env.route_edges[0] + "_0"  # on the lane, not the junction
     assert info["reward_terms"]["collision"] == RewardConfig().collision
     assert term and not trunc
     assert info["episode_stats"]["collisions"] == 1
@@ -73,7 +72,7 @@ def test_collision_inside_the_junction(make_env, lane, side_on):
     env = make_env("intersection5", control="speed", seed=3, sim={"warmup_s": 0.0}, ego={"initial_speed": 8.0})
     env.reset()
     assert env.route_edges == ["a0_in", "a2_out"]
-    t = env.bridge.traci
+    t = env.bridge.libsumo
     n = len(t.trafficlight.getRedYellowGreenState("C"))
     t.trafficlight.setRedYellowGreenState("C", "G" * n)  # no red-light noise in this test
     if side_on:  # where that lane crosses the ego's route
@@ -111,7 +110,7 @@ def test_collisions_function_on_real_sumo_poses(make_env):
     left = np.array([-math.sin(env.ego.yaw), math.cos(env.ego.yaw)])
     park_vehicle(env, "beside", env.ego.pose[:2] + lane_w * left, env.ego.yaw)
     env.step(BRAKE)
-    v = env.bridge.traci.vehicle
+    v = env.bridge.libsumo.vehicle
     assert v.getLaneID("beside") == "a0_in_1"
     front = np.array(v.getPosition("beside"))
     yaw = float(yaw_from_sumo_angle(v.getAngle("beside")))
@@ -133,7 +132,7 @@ def _cross_stop_line(make_env, state_of, control="full", action=ACCEL, seed=3):
     state_of(n) on every step; return the per-step infos up to well past the line."""
     env = make_env("intersection5", control=control, seed=seed, sim={"warmup_s": 0.0}, ego={"initial_speed": 8.0})
     env.reset()
-    t = env.bridge.traci
+    t = env.bridge.libsumo
     n = len(t.trafficlight.getRedYellowGreenState("C"))
     state = state_of(n)
     stop_y = env.nm.stop_a[env.nm.stop_lanes.index("a0_in_0")][1]

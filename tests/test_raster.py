@@ -12,9 +12,9 @@ from conftest import BRAKE, COAST, ahead_of_ego, blobs, park_vehicle
 from sumo_bev import scenario
 from sumo_bev.channels import CHANNELS, INDEX, PALETTE, check_spec, spec, to_rgb
 from sumo_bev.config import BEVConfig
-from sumo_bev.geometry import Polyline
+from sumo_bev.geometry import Boxes, Polyline
 from sumo_bev.netmap import NetMap
-from sumo_bev.raster import BEVRenderer, Boxes
+from sumo_bev.raster import BEVRenderer
 
 pytestmark = pytest.mark.usefixtures("one_simulation")
 
@@ -192,7 +192,7 @@ def test_signal_channels_follow_the_phase_in_the_simulation(make_env):
     env = make_env("intersection5", seed=2, sim={"warmup_s": 0.0},
                    bev={"ahead_m": 75.0, "behind_m": 25.0, "side_m": 50.0})
     obs, _ = env.reset()
-    tl = env.bridge.traci.trafficlight
+    tl = env.bridge.libsumo.trafficlight
     prev_state, prev_counts = tl.getRedYellowGreenState("C"), _tl_counts(obs)
     changes, seen = 0, {prev_counts}
     for _ in range(400):

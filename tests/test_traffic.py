@@ -14,7 +14,7 @@ pytestmark = pytest.mark.usefixtures("one_simulation")
 
 
 def _live_types(env):
-    v = env.bridge.traci.vehicle
+    v = env.bridge.libsumo.vehicle
     return collections.Counter(v.getTypeID(i) for i in env.other_ids)
 
 
@@ -89,7 +89,7 @@ def test_aggressive_drivers_cross_on_red_and_ordinary_ones_never(make_env, scen)
                    sim={"warmup_s": 10.0, "episode_length_s": 200.0})
     crossings = []
     steps, episodes = 0, 0
-    v = env.bridge.traci.vehicle
+    v = env.bridge.libsumo.vehicle
     while steps < 1200:
         env.reset(seed=11 + episodes)
         episodes += 1
@@ -143,7 +143,7 @@ def test_red_monitor_judges_a_crossing_by_the_state_before_that_step(make_env):
 
     def run(red_call):
         env.reset(seed=0)
-        t = env.bridge.traci
+        t = env.bridge.libsumo
         n = len(t.trafficlight.getRedYellowGreenState("C"))
         t.trafficlight.setRedYellowGreenState("C", "G" * n)
         t.route.add("probe_route", ["a1_in", "a3_out"])
