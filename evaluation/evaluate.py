@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -49,6 +48,7 @@ import numpy as np
 from sumo_bev.config import ConfigError, EnvConfig, deep_merge, merge, parse_sets
 from sumo_bev.csvio import read_csv, write_csv_atomic
 from sumo_bev.env import SELF_SEED_LIMIT
+from sumo_bev.procs import WorkerDied
 
 EVAL_SEED_BASE = SELF_SEED_LIMIT
 RUN_STRIDE = 100_000
@@ -303,24 +303,27 @@ def run_episode(env, policy, seed: int, vehicles: int, aggressive: float, on_res
             "progress_m": round(float(ev.get("progress", 0.0)), 3)}
 
 
-# worker-process side (ProcessPoolExecutor, spawn)
+# worker-process side (evaluation.pool, spawn)
 _WORKER: UnitRunner | None = None
 
 
-def _worker_init(threads: int, parent_pid: int):
+def _worker_init(threads: int):
     import torch
 
-    from sumo_bev.procs import exit_with_parent
-
-    exit_with_parent(parent_pid)  # a killed evaluation leaves no SUMO workers behind
     global _WORKER
     if threads:
         torch.set_num_threads(threads)
     _WORKER = UnitRunner()
 
 
-def _worker_run(task: dict) -> dict:
-    return _WORKER.run(task)
+def _worker_run(task: dict, on_episode) -> dict:
+    return _WORKER.run(task, on_episode=on_episode)
+
+
+def describe_unit(task: dict, episode: int) -> str:
+    """Episode `episode` of an evaluation unit, for messages: method, scenario, vehicles, run, episode, seed."""
+    return (f"{task['entry']['label']} on {task['scenario']}, {task['vehicles']} vehicles, run {task['run']}, "
+            f"episode {episode} (seed {eval_seed(task['run'], episode, task['seed_base'])})")
 
 
 # --------------------------------------------------------------------------------------
@@ -601,18 +604,10 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
             finally:
                 runner.close()
         elif tasks:
-            import multiprocessing as mp
-            from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+            from evaluation.pool import run_units
 
-            with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=mp.get_context("spawn"),
-                                     initializer=_worker_init, initargs=(int(threads or 1), os.getpid())) as ex:
-                pending = {ex.submit(_worker_run, t) for t in tasks}
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in finished:
-                        add(f.result())
-                        if bar is not None:
-                            bar.update(int(episodes))
+            run_units(tasks, workers, _worker_run, _worker_init, (int(threads or 1),), describe_unit, add,
+                      on_episode=(lambda: bar.update(1)) if bar is not None else None)
     finally:
         if bar is not None:
             bar.close()
@@ -685,7 +680,7 @@ def run_cli(a, style: str = "separate", title: str = "", extra_config: dict | No
                        encoders=encoders, device=a.device, record=a.record, record_every=a.record_every,
                        record_scale=a.record_scale, workers=a.workers, threads=a.threads, progress=not a.no_progress,
                        style=style, title=title, extra_config=extra_config)
-    except (ConfigError, FileNotFoundError, ValueError) as e:
+    except (ConfigError, FileNotFoundError, ValueError, WorkerDied) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(Path(res["out"], "tables.md").read_text())

@@ -1,4 +1,4 @@
-"""Worker-process helpers: a worker that outlives its parent exits on its own."""
+"""Worker-process helpers: a worker that outlives its parent exits on its own; stopping workers never blocks."""
 from __future__ import annotations
 
 import os
@@ -7,6 +7,12 @@ import time
 
 PARENT_POLL_S = 1.0
 """Seconds between a worker's checks that its parent is still alive."""
+STOP_JOIN_S = 5.0
+"""Seconds :func:`stop_processes` waits for each worker after terminate (and again after kill)."""
+
+
+class WorkerDied(RuntimeError):
+    """A worker process died (killed, out of memory, a crash in libsumo); the message names its work."""
 
 
 def exit_with_parent(parent_pid: int) -> None:
@@ -25,3 +31,15 @@ def exit_with_parent(parent_pid: int) -> None:
             time.sleep(PARENT_POLL_S)
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def stop_processes(procs, join_s: float = STOP_JOIN_S) -> None:
+    """Terminate the live ``multiprocessing.Process`` es in `procs`, then kill those still alive after `join_s`."""
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=join_s)
+        if p.is_alive():
+            p.kill()
+            p.join(timeout=join_s)

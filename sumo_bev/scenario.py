@@ -145,13 +145,16 @@ def cache_dir() -> Path:
 def cache_subdir(name: str) -> Path:
     """A writable folder ``name`` inside the cache, created if needed; ScenarioError names SUMO_BEV_CACHE otherwise."""
     d = cache_dir() / name
+    step = "cannot create it"
     try:
         d.mkdir(parents=True, exist_ok=True)
-        probe = Path(tempfile.mkstemp(prefix=".probe-", dir=d)[1])
-        probe.unlink()
+        step = "cannot create a file in it"   # the write probe: read-only even where permissions say writable (root)
+        fd, probe = tempfile.mkstemp(prefix=".probe-", dir=d)
+        os.close(fd)
+        Path(probe).unlink()
     except OSError as e:
-        raise ScenarioError(f"cache folder {d} is not a writable directory ({e.strerror or e}): set SUMO_BEV_CACHE "
-                            f"to a writable directory") from None
+        raise ScenarioError(f"cache folder {d} is not a writable directory ({step}: {e.strerror or e}): set "
+                            f"SUMO_BEV_CACHE to a writable directory") from None
     return d
 
 

@@ -331,13 +331,17 @@ def test_more_vehicles_than_the_net_holds_is_refused_with_its_capacity():
         env.close()
 
 
-@pytest.mark.parametrize("value", ["", "file"])
-def test_unusable_cache_location_is_named(tmp_path, monkeypatch, value):
+@pytest.mark.parametrize("value, message", [
+    ("", "SUMO_BEV_CACHE is set but empty"),
+    ("file", r"cache folder .*/file/nets is not a writable directory \(cannot create it: .*SUMO_BEV_CACHE"),
+    ("/proc/sumo-bev-cache", r"cache folder /proc/sumo-bev-cache/nets is not a writable directory \(cannot create it"),
+])
+def test_unusable_cache_location_is_named(tmp_path, monkeypatch, value, message):
     if value == "file":
         (tmp_path / "file").write_text("x")
         value = str(tmp_path / "file")
     monkeypatch.setenv("SUMO_BEV_CACHE", value)
-    with pytest.raises(ScenarioError, match="SUMO_BEV_CACHE"):
+    with pytest.raises(ScenarioError, match=message):
         scenario.build_net(scenario.load_spec(scenario.resolve("intersection4")), scenario.resolve("intersection4"))
     monkeypatch.chdir(tmp_path)
     scenario._load.cache_clear()  # loads are memoised per YAML path
@@ -346,6 +350,14 @@ def test_unusable_cache_location_is_named(tmp_path, monkeypatch, value):
     finally:
         scenario._load.cache_clear()
     assert not (tmp_path / "nets").exists()
+
+
+def test_read_only_cache_folder_is_named_by_the_write_probe(monkeypatch):
+    # tests run as root, for whom chmod does not stop a write: /proc/self/fd is a directory no one can create files in
+    monkeypatch.setenv("SUMO_BEV_CACHE", "/proc/self")
+    with pytest.raises(ScenarioError, match=r"cache folder /proc/self/fd is not a writable directory \(cannot create a "
+                                            r"file in it: .*\): set SUMO_BEV_CACHE to a writable directory"):
+        scenario.cache_subdir("fd")
 
 
 @pytest.mark.parametrize("damage", ["garbage", "other_scenario", "no_stamp"])

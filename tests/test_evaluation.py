@@ -371,3 +371,39 @@ def test_bad_protocol_arguments(tmp_path):
             evaluate(["always_brake"], tmp_path / "o", **{"episodes": 1, "progress": False, **kw})
     assert run_metrics([{"crash": 1, "success": 0, "red_light": 1, "off_road": 0, "timeout": 0, "reward": -3.0,
                          "length_s": 2.0, "red_lights": 2}])["red_light_pct"] == 100.0
+
+
+@pytest.mark.timeout(180)
+def test_a_dead_worker_is_named_with_its_unit_and_seed_and_nothing_hangs(tmp_path):
+    import re
+    import signal
+    import threading
+    import time
+
+    from sumo_bev.procs import WorkerDied
+
+    killed = {}
+
+    def kill_a_worker_after_the_first_result():
+        while not (tmp_path / "results.csv").is_file():
+            time.sleep(0.05)
+        r = subprocess.run(["pgrep", "-P", str(os.getpid())], capture_output=True, text=True)
+        kids = sorted(int(x) for x in r.stdout.split()
+                      if "spawn_main" in Path(f"/proc/{x}/cmdline").read_text(errors="replace"))
+        killed["pid"], killed["t"] = kids[0], time.time()
+        os.kill(kids[0], signal.SIGKILL)
+
+    threading.Thread(target=kill_a_worker_after_the_first_result, daemon=True).start()
+    with pytest.raises(WorkerDied) as err:
+        evaluate(["always_brake"], tmp_path, scenario="intersection4", vehicles=[0], runs=6, episodes=6,
+                 aggressive=0.0, env={"sim": {"episode_length_s": 20.0, "warmup_s": 1.0}}, workers=2, progress=False)
+    assert time.time() - killed["t"] < 10
+    m = re.fullmatch(rf"evaluation worker \(pid {killed['pid']}, exit code -9\) died running always_brake on "
+                     r"intersection4, 0 vehicles, run (\d), episode (\d) \(seed (\d+)\)", str(err.value))
+    assert m, str(err.value)
+    run, episode, seed = map(int, m.groups())
+    assert seed == eval_seed(run, episode)
+    done = {int(r["run"]) for r in _rows(tmp_path / "results.csv")}
+    assert run not in done                       # the unit it was running is not reported as finished
+    r = subprocess.run(["pgrep", "-P", str(os.getpid())], capture_output=True, text=True)
+    assert not [x for x in r.stdout.split() if "spawn_main" in Path(f"/proc/{x}/cmdline").read_text(errors="replace")]

@@ -13,15 +13,9 @@ import os
 import gymnasium as gym
 import numpy as np
 
-from sumo_bev.procs import exit_with_parent
+from sumo_bev.procs import STOP_JOIN_S, WorkerDied, exit_with_parent, stop_processes  # noqa: F401 (WorkerDied: trainer, tests)
 
-CLOSE_JOIN_S = 5.0
-"""Seconds close() waits for each terminated worker before killing it."""
 PIPE_ERRORS = (EOFError, ConnectionError, BrokenPipeError, OSError)
-
-
-class WorkerDied(RuntimeError):
-    """A vector-env worker process died; the message names the env, its pid, exit code and seed."""
 
 
 def _make_env(kwargs: dict, parent_pid: int | None):
@@ -101,7 +95,7 @@ class GuardedVectorEnv(gym.vector.VectorWrapper):
         healthy = all(p.is_alive() for p in env.processes) and env._state.value == "default"
         if healthy:
             try:
-                env.close(timeout=CLOSE_JOIN_S)
+                env.close(timeout=STOP_JOIN_S)
                 return
             except (*PIPE_ERRORS, gym.error.Error, TimeoutError):
                 pass
@@ -111,9 +105,5 @@ class GuardedVectorEnv(gym.vector.VectorWrapper):
         for pipe in env.parent_pipes:
             if pipe is not None:
                 pipe.close()
-        for p in env.processes:
-            p.join(timeout=CLOSE_JOIN_S)
-            if p.is_alive():
-                p.kill()
-                p.join(timeout=CLOSE_JOIN_S)
+        stop_processes(env.processes)
         env.closed = True
