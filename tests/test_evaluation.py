@@ -364,11 +364,17 @@ def test_bad_policies_are_refused_with_clear_errors(tiny, tmp_path, capsys):
 
 
 def test_bad_protocol_arguments(tmp_path):
-    for kw, msg in (({"vehicles": "10,x"}, "--vehicles"), ({"runs": 0}, "--runs"), ({"aggressive": 1.5}, "--aggressive"),
-                    ({"env": {"sim": {"episode_length_s": -1}}}, "episode_length_s"),
-                    ({"scenario": "nowhere"}, "nowhere")):
-        with pytest.raises(Exception, match=msg):
+    from sumo_bev.config import ConfigError
+    from sumo_bev.scenario import ScenarioError
+
+    for kw, err, msg in (({"vehicles": "10,x"}, ValueError, "--vehicles"), ({"runs": 0}, ValueError, "--runs"),
+                         ({"aggressive": 1.5}, ValueError, "--aggressive"),
+                         ({"env": {"sim": {"episode_length_s": -1}}}, ConfigError, "episode_length_s"),
+                         ({"scenario": "nowhere"}, ScenarioError, "nowhere"),
+                         ({"device": "gpu"}, ConfigError, "--device: 'gpu' is not a device")):
+        with pytest.raises(err, match=msg):
             evaluate(["always_brake"], tmp_path / "o", **{"episodes": 1, "progress": False, **kw})
+    assert not (tmp_path / "o" / "results.csv").exists()  # refused before anything ran
     assert run_metrics([{"crash": 1, "success": 0, "red_light": 1, "off_road": 0, "timeout": 0, "reward": -3.0,
                          "length_s": 2.0, "red_lights": 2}])["red_light_pct"] == 100.0
 
