@@ -50,7 +50,7 @@ def _rows(path):
 
 def test_tiny_vae_trains_and_loss_falls(dataset, tmp_path):
     out = tmp_path / "run"
-    summary = train(tiny(dataset, epochs=4), out)
+    summary = train(tiny(dataset, epochs=4, lr_schedule="constant"), out)
     rows = _rows(out / "train.csv")
     first, last = float(rows[0]["loss"]), float(rows[-1]["loss"])
     assert last < 0.85 * first, (first, last)

@@ -439,8 +439,9 @@ class _Run:
         return loss, terms
 
     @torch.no_grad()
-    def evaluate(self, arrays: dict, batch_size: int, step: int | None = None) -> dict:
-        """Validation metrics with z = mu: per-head NLL, KL, weighted loss, IoU of masks, active units."""
+    def evaluate(self, arrays: dict, batch_size: int) -> dict:
+        """Validation metrics with z = mu: per-head NLL, KL, weighted loss (positive-pixel weights after their
+        decay, so epochs compare), IoU of masks, active units."""
         self.model.eval()
         n = len(arrays["bev"])
         sums, mus = {}, []
@@ -452,7 +453,7 @@ class _Run:
             with _autocast(self.device, self.bf16):
                 out = self.model(x, sample=False)
             loss, terms = vae_loss(out, targets, self.weights, self.cfg.rec_likelihood, self.cfg.reduction,
-                                   pos_weight=_pos_weights(self.cfg, step, self.steps_per_epoch))
+                                   pos_weight=_pos_weights(self.cfg))
             m = len(x)
             sums["loss"] = sums.get("loss", 0.0) + float(loss) * m
             for k, v in terms.items():
@@ -648,7 +649,7 @@ def _train(cfg: VAEConfig, out: Path, ck, ck_path: Path, device: torch.device, _
                 bar.close()
             done_epoch = (step - 1) // spe
             if val is not None:
-                res = run.evaluate(val, cfg.batch_size, step)
+                res = run.evaluate(val, cfg.batch_size)
                 res.update(epoch=done_epoch, step=step)
                 val_csv.write(res)
                 for k, v in res.items():
