@@ -20,7 +20,9 @@ Architecture
 Loss (paper eq. 7)
 ------------------
 ``L = w_rec * NLL(rgb) + w_plan * NLL(plan) + w_pred * NLL(pred) + w_kl * KL(q(z|x) || N(0, I))``
-with the paper's weights 1, 1, 50, 50 by default. Only configured heads contribute.
+with weights from ``training.vae.LOSS_PRESETS`` (the paper's 1, 1, 50, 50 under ``loss: paper``).
+Only configured heads contribute. ``pos_weight`` optionally weighs the positive pixels of the
+plan / pred masks in the optimised total (the returned terms stay the plain NLL).
 
 * plan and pred masks (stored 0/255) are targets in {0, 1} under a per-pixel **Bernoulli**
   likelihood: ``NLL = binary_cross_entropy_with_logits``.
