@@ -79,7 +79,7 @@ def plot(groups: dict, path: Path):
         else:
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+    axes[1].legend(fontsize=8, loc="lower right")   # (the plan IoU panel has curves at 0)
     fig.tight_layout()
     with replacing(path) as tmp:
         fig.savefig(tmp, dpi=100)
