@@ -40,7 +40,8 @@ def _tiny(encoders, **kw) -> DQNConfig:
                 num_envs=1, learning_starts=200, buffer_size=5000, batch_size=32, lr=1e-3, train_every=1,
                 target_update=200, eps_fraction=0.4, curriculum=[Stage(0, 0)], episode_length_s=15.0, env=ENV,
                 reward_scale=0.1,  # at 10 Hz a step's reward is ~0.1 x the speed: scaled to ~0.01-0.1
-                progress=False, log_every=100, checkpoint_every=500, seed=0)
+                progress=False, log_every=100, checkpoint_every=500, seed=0,
+                torch_threads=1)  # two OpenMP threads beside another busy process slow this run 30x
     base.update(kw)
     return DQNConfig(**base)
 
