@@ -101,7 +101,7 @@ reproduce: $(STAMP)
 	$(PY) -m evaluation.pipeline --profile $(PROFILE) --device $(DEVICE)
 
 bench: $(STAMP)
-	$(PY) -m sumo_bev.bench --json
+	$(PY) -m training.bench --json
 
 clean:
 	rm -rf runs/demo .pytest_cache

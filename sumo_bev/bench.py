@@ -1,6 +1,7 @@
 """Speed benchmark: raw libsumo vs the BEV environment, and where the environment's time goes.
 
     python -m sumo_bev.bench --json [--scenarios a,b] [--vehicles 10,50,100] [--steps N] [--only results]
+    python -m training.bench --json [... the same options] [--only agent]    # + the training sections
 
 Sections (``--only NAME`` runs one; the JSON object has one key per section beside "meta"):
 
@@ -21,6 +22,11 @@ results  for each scenario x vehicle count:
                           events = events.detect; other = the rest of env.step.
                           ms_detail splits queries further.
 
+dataset  dataset builder frames/s with 1 and 2 worker processes.
+
+``python -m training.bench`` (what ``make bench`` runs) adds the sections that measure the
+learning code beside it (``vae``, ``agent``): this package imports nothing from ``training``.
+
 Rates are medians over --blocks equal blocks of the timed steps (the machine is noisy).
 Progress goes to stderr; with --json only the JSON object goes to stdout.
 
@@ -38,7 +44,6 @@ import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -317,72 +322,6 @@ def dataset_section(args) -> dict:
     return out
 
 
-@section("vae")
-def vae_section(args) -> dict:
-    """CPU-profile VAE training img/s with the real loader vs tensors in memory; encoder latency."""
-    from training.vae import bench as vae_bench
-
-    return _round(vae_bench())
-
-
-@section("agent")
-def agent_section(args) -> dict:
-    """Closed-loop DQN training speed on intersection5 at 100 vehicles (env + encoder + DQN update), the
-    default decision interval and the tables' speed control: agent steps/s and simulated seconds per
-    wall second, against raw SUMO with the same options measured in the same run."""
-    import shutil
-    import tempfile
-
-    from training.dqn import DQNConfig, Stage, train
-    from training.vae import write_untrained_checkpoint
-
-    from .config import EnvConfig
-
-    tmp = Path(tempfile.mkdtemp(prefix="sumo-bev-bench-agent-"))
-    out = {}
-    try:
-        enc = tmp / "vae.pt"
-        write_untrained_checkpoint(enc, heads=("rec", "plan", "pred"), profile="cpu")  # speed does not need training
-        raw = measure_raw("intersection5", 100, max(500, args.steps), args.blocks, args.seed, control="speed")
-        step_length = EnvConfig().sim.step_length
-        out["raw_sim_s_per_s"] = round(raw["raw_steps_per_s"] * step_length, 1)
-        for n in (1, 2):
-            timer = PartTimer()
-
-            def instrument(venv):
-                for e in getattr(venv, "envs", []):  # in-process envs only (num_envs=1)
-                    timer.wrap(e.unwrapped.bridge, "step", "sumo")
-                    timer.wrap(e.unwrapped.renderer, "render", "raster")
-
-            steps = max(200, args.steps // 5)
-            cfg = DQNConfig(scenario="intersection5", method="ours", encoder=str(enc), total_steps=steps, num_envs=n,
-                            control="speed", learning_starts=min(100, steps // 4), curriculum=[Stage(100, 0)],
-                            progress=False, checkpoint_every=10**9)
-            summary = train(cfg, tmp / f"run{n}", instrument=instrument)
-            sfx = f"{n}_env{'s' if n > 1 else ''}"
-            out[f"steps_per_s_{sfx}"] = round(summary["steps_per_s"], 1)
-            out[f"sim_s_per_s_{sfx}"] = round(summary["sim_s_per_s"], 1)
-            if n == 1:
-                t = summary["time_s"]
-                total = t["total"]
-                parts = {"sumo": timer.acc.get("sumo", 0.0), "raster": timer.acc.get("raster", 0.0), "encoder": t["encode"],
-                         "dqn_update": t["update"], "act": t["act"], "replay_store": t["store"]}
-                parts["env_other"] = t["env"] - parts["sumo"] - parts["raster"]
-                parts["loop_other"] = total - sum(parts.values())
-                out["share"] = {k: round(v / total, 3) for k, v in parts.items()}
-                out["overhead_share"] = round(1.0 - (parts["sumo"] + parts["raster"] + parts["encoder"]) / total, 3)
-            log(f"agent: {n} env(s): {summary['steps_per_s']:.1f} steps/s, {summary['sim_s_per_s']:.1f} sim s/s")
-        out["sim_s_per_s"] = max(out["sim_s_per_s_1_env"], out["sim_s_per_s_2_envs"])
-        out["sim_over_raw"] = round(out["sim_s_per_s"] / out["raw_sim_s_per_s"], 3)
-        out["decision_s"] = EnvConfig().decision_s
-        out["note"] = ("untrained CPU-profile VAE (speed only), hazard on, control 'speed' (no sublane model), default "
-                       "decision interval and trainer settings; sim_s_per_s = the better of 1 and 2 envs; raw = one "
-                       "libsumo process with the same options, same run; shares from the 1-env run")
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return out
-
-
 # ------------------------------------------------------------------------------------
 # Meta and CLI
 # ------------------------------------------------------------------------------------
@@ -458,8 +397,8 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescrip
     pass
 
 
-def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog="python -m sumo_bev.bench", description=__doc__, formatter_class=_HelpFormatter,
+def parse_args(argv=None, prog: str = "python -m sumo_bev.bench"):
+    p = argparse.ArgumentParser(prog=prog, description=__doc__, formatter_class=_HelpFormatter,
                                 epilog="registered sections: " + ", ".join(f"{s.name} ({s.help})" for s in SECTIONS.values()))
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout (progress on stderr)")
     p.add_argument("--scenarios", type=_csv(str), default=",".join(SCENARIOS), help="comma-separated scenario names")
@@ -488,8 +427,9 @@ def parse_args(argv=None):
     return a
 
 
-def main(argv=None) -> int:
-    args = parse_args(argv)
+def main(argv=None, prog: str = "python -m sumo_bev.bench") -> int:
+    """Run the registered sections (``--only NAME``: one); ``training.bench`` calls it after registering its own."""
+    args = parse_args(argv, prog)
     names = [args.only] if args.only else list(SECTIONS)
     # anything written to stdout by native code (SUMO) goes to stderr; the JSON goes to the real stdout
     sys.stdout.flush()
