@@ -122,7 +122,7 @@ def binned_curves(runs: dict, metric: str = "reward", bins: int = 50) -> list[di
 
 
 def _method_order(names):
-    from training.dqn import METHODS
+    from training.methods import METHODS
 
     known = list(METHODS)
     return sorted(names, key=lambda m: (known.index(m) if m in known else len(known), m))

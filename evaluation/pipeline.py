@@ -35,7 +35,7 @@ class Profile:
     heads: list[list[str]]
     """VAE head sets to train (one VAE each)."""
     methods: list[str]
-    """DQN methods to train (training/dqn.py METHODS)."""
+    """Methods to train (training/methods.py METHODS)."""
     scenarios: list[str]
     """Training scenarios of the DQN agents (the VAE sees roundabout + intersection5)."""
     seeds: list[int]
@@ -92,7 +92,8 @@ def _say(msg: str):
 def run(profile: Profile, root, device: str = "auto") -> dict:
     """Run (or resume) every stage of `profile` under `root`; returns where each output is."""
     from sumo_bev.dataset import DatasetConfig, build
-    from training.dqn import METHODS, heads_name, make_config as dqn_config, train as train_dqn
+    from training.dqn import make_config as dqn_config, train as train_dqn
+    from training.methods import heads_name, vae_heads
     from training.vae import make_config as vae_config, train as train_vae
 
     root = Path(root)
@@ -113,7 +114,7 @@ def run(profile: Profile, root, device: str = "auto") -> dict:
     # 2. one VAE per head set
     t = time.time()
     vae_dir = root / "vae"
-    needed = {tuple(METHODS[m][0]) for m in profile.methods}
+    needed = set(vae_heads(profile.methods))
     for heads in profile.heads:
         if tuple(heads) not in needed:
             continue

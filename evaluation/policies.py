@@ -1,9 +1,11 @@
 """Greedy policies for evaluation: trained DQN policies and scripted baselines.
 
 Every policy maps a batch of uint8 BEV observations ``(B, 11, H, W)`` to integer actions
-``(B,)`` (:class:`Policy`). A trained policy is the frozen state pipeline of its method
-(:class:`training.latent_env.FrozenRepresentation` with the method's hazard flag, see
-:data:`training.dqn.METHODS`) followed by the Q-network, acting greedily (argmax Q).
+``(B,)`` (:class:`Policy`). A trained policy is its method's representation (the registry
+:data:`training.methods.METHODS`: a frozen VAE's state pipeline,
+:class:`training.latent_env.FrozenRepresentation` with the method's hazard flag, or the BEV
+pixels as they are for ``dqn_cnn_e2e``) followed by the exported Q-network (the pixel
+method's includes its CNN encoder), acting greedily (argmax Q).
 
     from evaluation.policies import load_policy
     pi = load_policy("runs/rl/intersection5/ours/seed0/policy.pt")      # trained (DQN)
@@ -152,7 +154,7 @@ class ReferencePolicy:
 
 
 class LearnedPolicy:
-    """Frozen VAE state pipeline + Q-network of a trained DQN, greedy."""
+    """A trained agent, greedy: its method's representation (frozen VAE state pipeline or pixels) + Q-network."""
 
     def __init__(self, path, rep, q, meta: dict, label: str | None = None):
         self.path = str(path)
@@ -163,7 +165,7 @@ class LearnedPolicy:
         self.label = label or self.method
         self.control = meta["control"]
         self.n_actions = int(meta["n_actions"])
-        self.device = rep.device
+        self.device = next(q.parameters()).device
 
     def reset(self, seed: int) -> None:
         pass
@@ -175,11 +177,14 @@ class LearnedPolicy:
         return q.argmax(dim=1).cpu().numpy().astype(np.int64)
 
     @torch.no_grad()
-    def explain(self, bev) -> dict:
+    def explain(self, bev) -> dict | None:
         """Decode mu with every head of the VAE: rec -> RGB (H, W, 3) uint8, plan/pred -> (H, W) float in [0, 1];
-        hazard: the state's h (computed for display also when the method does not feed it to the DQN)."""
+        hazard: the state's h (computed for display also when the method does not feed it to the DQN).
+        None for a pixel method (no decoder)."""
         from training.latent_env import ROUTE, hazard
 
+        if getattr(self.rep, "model", None) is None:
+            return None
         x = torch.as_tensor(np.ascontiguousarray(_batch(bev)[:1])).to(self.device).float().mul_(1.0 / 255.0)
         mu, _ = self.rep.encoder(x)
         mu = mu.float()
@@ -194,8 +199,7 @@ class LearnedPolicy:
 
     def describe(self) -> dict:
         return {"kind": "learned", "path": self.path, "label": self.label, "method": self.method,
-                "control": self.control, "encoder": self.rep.checkpoint, "heads": list(self.rep.heads),
-                "use_hazard": self.rep.use_hazard, "state_dim": self.rep.state_dim, "n_actions": self.n_actions,
+                "control": self.control, **self.rep.describe(), "n_actions": self.n_actions,
                 "trained_on": (self.meta.get("config") or {}).get("scenario")}
 
 
@@ -207,7 +211,8 @@ def is_scripted(spec: str) -> bool:
 
 def read_policy_file(path) -> dict:
     """policy.pt / checkpoint.pt of training.dqn as a dict with keys q, method, control, n_actions, state_dim,
-    hidden, encoder, config. FileNotFoundError / ValueError with the file's name."""
+    hidden, encoder, config and ``export`` (what the agent's ``export()`` wrote: the payload its class loads).
+    FileNotFoundError / ValueError with the file's name."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"policy checkpoint not found: {path} (train one with: python -m training.dqn "
@@ -217,15 +222,17 @@ def read_policy_file(path) -> dict:
     except Exception as e:  # noqa: BLE001 - torch raises many types for bad files
         raise ValueError(f"{path}: unreadable policy checkpoint: {e}") from None
     if isinstance(ck, dict) and "q" not in ck and isinstance(ck.get("agent"), dict) and "q" in ck["agent"]:
-        ck = {**ck, "q": ck["agent"]["q"]}  # a trainer checkpoint.pt: its online network
+        ck = {**ck, "q": ck["agent"]["q"], "cnn": (ck.get("config") or {}).get("cnn")}  # trainer checkpoint.pt: online net
     need = ("q", "method", "state_dim", "n_actions", "encoder")
     if not isinstance(ck, dict) or any(k not in ck for k in need):
         missing = [k for k in need if not isinstance(ck, dict) or k not in ck]
         raise ValueError(f"{path}: not a policy written by training.dqn (missing keys: {', '.join(missing)})")
     cfg = ck.get("config") or {}
+    hidden = list(ck.get("hidden", cfg.get("hidden", [128, 64])))
     return {"q": ck["q"], "method": ck["method"], "control": ck.get("control", cfg.get("control", "full")),
-            "n_actions": int(ck["n_actions"]), "state_dim": int(ck["state_dim"]),
-            "hidden": list(ck.get("hidden", cfg.get("hidden", [128, 64]))), "encoder": str(ck["encoder"]), "config": cfg}
+            "n_actions": int(ck["n_actions"]), "state_dim": int(ck["state_dim"]), "hidden": hidden,
+            "encoder": str(ck["encoder"]), "config": cfg,
+            "export": {**{k: v for k, v in ck.items() if k not in ("agent", "config")}, "hidden": hidden}}
 
 
 def _find_encoder(enc: Path, policy: Path) -> Path:
@@ -239,36 +246,41 @@ def _find_encoder(enc: Path, policy: Path) -> Path:
     return enc
 
 
-def load_learned(path, label: str | None = None, encoder=None, device: str = "cpu") -> LearnedPolicy:
-    from training.agents import QNetwork
-    from training.dqn import METHODS
-    from training.latent_env import FrozenRepresentation
-
-    path = Path(path)
-    meta = read_policy_file(path)
-    method = meta["method"]
-    if method not in METHODS:
-        raise ValueError(f"{path}: unknown method {method!r}: known methods are {', '.join(METHODS)}")
-    heads, use_h = METHODS[method]
+def _frozen_vae(method: str, spec, meta: dict, path: Path, encoder, device):
+    """The frozen VAE representation a policy was trained with, checked against the policy."""
     enc = Path(encoder) if encoder else _find_encoder(Path(meta["encoder"]), path)
     if not enc.is_file():
         raise FileNotFoundError(f"{path}: encoder checkpoint of method {method!r} not found: {enc} "
                                 f"(pass its location with --encoder)")
     try:
-        rep = FrozenRepresentation(enc, use_hazard=use_h, device=str(device), hazard_scale=meta["config"].get("hazard_scale"))
+        rep = spec.load(enc, device, method, meta["config"].get("hazard_scale"))
     except ValueError as e:
         raise ValueError(f"{path}: cannot use its encoder: {e}") from None
-    if set(rep.heads) != set(heads):
-        raise ValueError(f"{path}: method {method!r} needs a VAE with heads {list(heads)}, {enc} has {list(rep.heads)}")
     if rep.state_dim != meta["state_dim"]:
         raise ValueError(f"{path}: the Q-network takes states of size {meta['state_dim']}, but {enc} gives "
                          f"{rep.state_dim}: is this the encoder the policy was trained with?")
-    q = QNetwork(meta["state_dim"], meta["n_actions"], meta["hidden"])
+    return rep
+
+
+def load_learned(path, label: str | None = None, encoder=None, device: str = "cpu") -> LearnedPolicy:
+    from training.methods import METHODS
+    from training.pixel_dqn import PixelInput
+
+    path = Path(path)
+    meta = read_policy_file(path)
+    name = meta["method"]
+    if name not in METHODS:
+        raise ValueError(f"{path}: unknown method {name!r}: known methods are {', '.join(METHODS)}")
+    method = METHODS[name]
+    if method.representation.kind == "frozen_vae":
+        rep = _frozen_vae(name, method.representation, meta, path, encoder, device)
+    else:
+        rep = PixelInput(meta["export"].get("obs_shape") or ())
     try:
-        q.load_state_dict(meta["q"])
-    except RuntimeError as e:
+        q = method.agent.greedy_network(meta["export"], meta["state_dim"], meta["n_actions"])
+    except (RuntimeError, KeyError, TypeError) as e:
         raise ValueError(f"{path}: Q-network weights do not fit: {e}") from None
-    q.to(rep.device).eval().requires_grad_(False)
+    q.to(device).eval().requires_grad_(False)
     return LearnedPolicy(path, rep, q, meta, label)
 
 

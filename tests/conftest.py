@@ -59,6 +59,17 @@ def one_simulation():
         pytest.fail("the test left a sumo_bev environment open (libsumo runs one simulation per process)")
 
 
+@pytest.fixture
+def one_torch_thread():
+    """torch on one thread for the test (beside SUMO and on a small CPU more threads only spin)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def steps_across_episodes(env, action, n: int, seed: int = 0):
     """Step `n` times, resetting (seeds seed+1, seed+2, ...) whenever an episode ends.
 

@@ -14,9 +14,10 @@ import pytest
 import torch
 
 from sumo_bev.config import ConfigError, write_yaml
-from training.agents import DQNAgent, ReplayBuffer
+from training.agents import DQNAgent
 from training.dqn import DQNConfig, Stage, train
 from training.latent_env import FrozenRepresentation, hazard
+from training.replay import ReplayBuffer
 from training.vae import write_untrained_checkpoint
 
 ENV = {"sim": {"warmup_s": 2.0, "lateral_resolution": 0.0, "random_signal_offset": False}, "decision_s": 0.1}  # trainer mechanics at 10 Hz; the light stays green for the first 14 s

@@ -23,7 +23,7 @@ from evaluation.evaluate import (EPISODE_COLUMNS, RESULT_COLUMNS, SUMMARY_COLUMN
                                  main as evaluate_main, run_metrics)
 from evaluation.policies import LearnedPolicy, ScriptedPolicy, load_policy
 
-pytestmark = pytest.mark.usefixtures("one_simulation")
+pytestmark = pytest.mark.usefixtures("one_simulation", "one_torch_thread")  # beside SUMO, more threads only spin
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = {"sim": {"episode_length_s": 8.0, "warmup_s": 3.0}}
 
@@ -31,14 +31,6 @@ SHORT = {"sim": {"episode_length_s": 8.0, "warmup_s": 3.0}}
 def _rows(path):
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)  # beside SUMO, more threads only spin
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="session")

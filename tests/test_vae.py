@@ -31,12 +31,7 @@ def dataset(tmp_path_factory) -> Path:
                                    shards=3, chunk=16)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def tiny(dataset, **kw):

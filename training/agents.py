@@ -1,14 +1,15 @@
-"""Agents for the closed-loop trainer: an interface, the paper's DQN, and its replay buffer.
+"""Agents for the closed-loop trainer: the interface every method's agent fits, and the paper's DQN.
 
-The trainer (training/dqn.py) only talks to an :class:`Agent`: ``act`` on a batch of
-states, ``update`` from a replay batch, ``state_dict``/``load_state_dict``. Baselines that
-learn their own encoder (end-to-end CNN, SAC-AE, CURL) plug in as other agents with their
-own observation pipeline instead of forking the loop.
+The trainer (training/dqn.py) only talks to an :class:`Agent` (a checked Protocol): ``act``
+(explore or greedy), ``observe``, ``update`` (the agent owns its gradient and target-update
+schedule), ``state_dict``/``load_state_dict`` (the whole agent, encoder included) and
+``export`` (what evaluation loads). Which agent a method uses is in training/methods.py;
+the pixel DQN (its own CNN encoder) is in training/pixel_dqn.py, replays in training/replay.py.
 """
 from __future__ import annotations
 
 import copy
-from typing import Protocol
+from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -16,20 +17,48 @@ import torch.nn.functional as F
 from torch import nn
 
 
+@runtime_checkable
 class Agent(Protocol):
+    """What the trainer (training/dqn.py) and the method registry (training/methods.py) need of an agent.
+
+    Observations are what the method's representation gives: latent states (B, d) float32 for
+    the frozen-VAE methods, uint8 BEV images (B, 11, H, W) for the pixel methods.
+    """
+
     n_actions: int
 
-    def observe(self, states: np.ndarray) -> None: ...
+    def act(self, obs: np.ndarray, rng: np.random.Generator | None = None, step: int | None = None) -> np.ndarray:
+        """Actions (B,) for a batch; ``step`` = agent steps so far: explore as the agent's schedule says at that
+        step (needs ``rng``); ``step=None``: greedy."""
 
-    def act(self, states: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray: ...
+    def exploration(self, step: int) -> float:
+        """The exploration level at ``step`` (DQN: epsilon), logged as 'epsilon'."""
 
-    def update(self, batch: dict) -> dict: ...
+    def observe(self, obs: np.ndarray) -> None:
+        """New observations from the environments (running input statistics, if the agent keeps any)."""
 
-    def sync_target(self) -> None: ...
+    def update(self, replay, rng: np.random.Generator) -> dict | None:
+        """One update opportunity (the trainer calls it once per vector step after learning starts): the agent
+        decides whether to sample ``replay`` and take a gradient step, and when to update its targets. Returns
+        the losses of a gradient step, None when it took none."""
 
-    def state_dict(self) -> dict: ...
+    def state_dict(self) -> dict:
+        """Everything to resume: networks (encoder included), targets, optimisers, counters."""
 
     def load_state_dict(self, state: dict) -> None: ...
+
+    def export(self) -> dict:
+        """The weights and sizes evaluation needs to act greedily (written into policy.pt)."""
+
+
+def mlp(d_in: int, hidden, d_out: int) -> nn.Sequential:
+    """Linear-ReLU layers of sizes ``hidden``, then a linear output layer."""
+    layers, d = [], d_in
+    for h in hidden:
+        layers += [nn.Linear(d, h), nn.ReLU()]
+        d = h
+    layers.append(nn.Linear(d, d_out))
+    return nn.Sequential(*layers)
 
 
 class QNetwork(nn.Module):
@@ -45,12 +74,7 @@ class QNetwork(nn.Module):
 
     def __init__(self, state_dim: int, n_actions: int, hidden=(128, 64), clip: float = 10.0):
         super().__init__()
-        layers, d = [], state_dim
-        for h in hidden:
-            layers += [nn.Linear(d, h), nn.ReLU()]
-            d = h
-        layers.append(nn.Linear(d, n_actions))
-        self.net = nn.Sequential(*layers)
+        self.net = mlp(state_dim, hidden, n_actions)
         self.clip = clip
         self.register_buffer("norm_mean", torch.zeros(state_dim))
         self.register_buffer("norm_var", torch.ones(state_dim))
@@ -91,16 +115,53 @@ class QNetwork(nn.Module):
         return super().load_state_dict(sd, strict=strict, assign=assign)
 
 
+def linear_epsilon(start: float, end: float, fraction: float, total_steps: int) -> Callable[[int], float]:
+    """epsilon(step): linear from ``start`` to ``end`` over the first ``fraction`` of ``total_steps``, then ``end``."""
+    def epsilon(step: int) -> float:
+        frac = min(1.0, step / max(1.0, fraction * total_steps))
+        return start + frac * (end - start)
+
+    return epsilon
+
+
 class DQNAgent:
-    """Standard DQN (Mnih et al. 2015) with a target network; ``double=True`` gives Double DQN."""
+    """Standard DQN (Mnih et al. 2015) with a target network; ``double=True`` gives Double DQN.
+
+    On latent states (the frozen-VAE methods) the Q-network is :class:`QNetwork`; a pixel
+    method passes its own network as ``q`` (:class:`PixelDQNAgent`). The agent owns its
+    schedule: ``update`` is called once per update opportunity; every ``train_every``-th takes
+    a gradient step on ``batch_size`` transitions, every ``target_every``-th copies the
+    online network into the target (a hard copy).
+    """
 
     def __init__(self, state_dim: int, n_actions: int, hidden=(128, 64), lr: float = 1e-4, gamma: float = 0.99,
-                 double: bool = False, grad_clip: float = 10.0, device: str | torch.device = "cpu"):
+                 double: bool = False, grad_clip: float = 10.0, device: str | torch.device = "cpu",
+                 batch_size: int = 64, train_every: int = 1, target_every: int = 1000,
+                 epsilon: Callable[[int], float] | None = None, q: nn.Module | None = None):
         self.device = torch.device(device)
         self.n_actions, self.gamma, self.double, self.grad_clip = n_actions, gamma, double, grad_clip
-        self.q = QNetwork(state_dim, n_actions, hidden).to(self.device)
+        self.hidden = list(hidden)
+        self.batch_size, self.train_every, self.target_every = batch_size, train_every, target_every
+        self.epsilon = epsilon or (lambda step: 0.0)
+        self.q = (q if q is not None else QNetwork(state_dim, n_actions, hidden)).to(self.device)
         self.target = copy.deepcopy(self.q).requires_grad_(False)
         self.opt = torch.optim.Adam(self.q.parameters(), lr=lr)
+        self.updates = 0
+        """Update opportunities so far (calls of ``update``)."""
+        self.gradient_steps = 0
+
+    @classmethod
+    def from_config(cls, state_shape, n_actions: int, cfg, device) -> "DQNAgent":
+        """The agent of a run of ``cfg`` (a DQNConfig) on states of ``state_shape``."""
+        return cls(int(state_shape[0]), n_actions, cfg.hidden, **cls.schedule(cfg, device))
+
+    @staticmethod
+    def schedule(cfg, device) -> dict:
+        """Optimiser and schedule arguments from a DQNConfig: target copies every ``target_update`` agent
+        steps = every ``target_update // num_envs`` update opportunities (one per vector step)."""
+        return dict(lr=cfg.lr, gamma=cfg.gamma, double=cfg.double_dqn, device=device, batch_size=cfg.batch_size,
+                    train_every=cfg.train_every, target_every=max(1, cfg.target_update // cfg.num_envs),
+                    epsilon=linear_epsilon(cfg.eps_start, cfg.eps_end, cfg.eps_fraction, cfg.total_steps))
 
     @torch.no_grad()
     def greedy(self, states: np.ndarray) -> np.ndarray:
@@ -111,16 +172,31 @@ class DQNAgent:
         """New states from the environments: update the Q-network's input standardisation."""
         self.q.observe(torch.as_tensor(np.asarray(states), dtype=torch.float32, device=self.device))
 
-    def act(self, states: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
-        """epsilon-greedy actions for a batch of states (B, state_dim)."""
+    def exploration(self, step: int) -> float:
+        return float(self.epsilon(step))
+
+    def act(self, states: np.ndarray, rng: np.random.Generator | None = None, step: int | None = None) -> np.ndarray:
+        """Greedy actions (``step=None``) or epsilon-greedy with epsilon = ``exploration(step)``."""
         a = self.greedy(states)
-        explore = rng.random(len(a)) < epsilon
+        if step is None:
+            return a
+        explore = rng.random(len(a)) < self.exploration(step)
         if explore.any():
             a[explore] = rng.integers(0, self.n_actions, int(explore.sum()))
         return a
 
-    def update(self, batch: dict) -> dict:
-        """One gradient step on a replay batch; returns the TD loss and mean Q."""
+    def update(self, replay, rng: np.random.Generator) -> dict | None:
+        """One update opportunity: maybe a gradient step (every ``train_every``), maybe a target copy."""
+        self.updates += 1
+        out = None
+        if self.updates % self.train_every == 0:
+            out = self.learn(replay.sample(self.batch_size, rng))
+        if self.updates % self.target_every == 0:
+            self.sync_target()
+        return out
+
+    def learn(self, batch: dict) -> dict:
+        """One gradient step of the TD loss on a replay batch; returns the TD loss and mean Q."""
         dev = self.device
         s = torch.as_tensor(batch["state"], device=dev)
         a = torch.as_tensor(batch["action"], device=dev)
@@ -141,55 +217,29 @@ class DQNAgent:
         if self.grad_clip:
             nn.utils.clip_grad_norm_(self.q.parameters(), self.grad_clip)
         self.opt.step()
+        self.gradient_steps += 1
         return {"td_loss": float(loss.detach()), "q_mean": float(q.detach().mean())}
 
     def sync_target(self) -> None:
         self.target.load_state_dict(self.q.state_dict())  # weights and input standardisation
 
     def state_dict(self) -> dict:
-        return {"q": self.q.state_dict(), "target": self.target.state_dict(), "opt": self.opt.state_dict()}
+        return {"q": self.q.state_dict(), "target": self.target.state_dict(), "opt": self.opt.state_dict(),
+                "updates": self.updates, "gradient_steps": self.gradient_steps}
 
     def load_state_dict(self, state: dict) -> None:
         self.q.load_state_dict(state["q"])
         self.target.load_state_dict(state["target"])
         self.opt.load_state_dict(state["opt"])
+        self.updates = int(state.get("updates", 0))  # checkpoints before the agent kept it: the trainer passes it
+        self.gradient_steps = int(state.get("gradient_steps", self.updates // self.train_every))
 
+    def export(self) -> dict:
+        return {"q": self.q.state_dict(), "hidden": list(self.hidden)}
 
-class ReplayBuffer:
-    """Ring buffer of (state, action, reward, next_state, terminated); states are latent vectors, not images."""
-
-    FIELDS = ("state", "action", "reward", "next_state", "terminated")
-
-    def __init__(self, capacity: int, state_dim: int):
-        self.capacity = int(capacity)
-        self.data = {
-            "state": np.zeros((capacity, state_dim), np.float32),
-            "action": np.zeros(capacity, np.int64),
-            "reward": np.zeros(capacity, np.float32),
-            "next_state": np.zeros((capacity, state_dim), np.float32),
-            "terminated": np.zeros(capacity, np.bool_),
-        }
-        self.pos = 0
-        self.size = 0
-
-    def add(self, state, action, reward, next_state, terminated):
-        """Add a batch of transitions (first axis = transitions)."""
-        n = len(action)
-        idx = (self.pos + np.arange(n)) % self.capacity
-        for k, v in zip(self.FIELDS, (state, action, reward, next_state, terminated)):
-            self.data[k][idx] = v
-        self.pos = int((self.pos + n) % self.capacity)
-        self.size = int(min(self.size + n, self.capacity))
-
-    def sample(self, batch_size: int, rng: np.random.Generator) -> dict:
-        idx = rng.integers(0, self.size, batch_size)
-        return {k: v[idx] for k, v in self.data.items()}
-
-    def state_dict(self) -> dict:
-        return {"pos": self.pos, "size": self.size, **{k: v[: self.size] for k, v in self.data.items()}}
-
-    def load_state_dict(self, st: dict):
-        n = int(st["size"])
-        for k in self.FIELDS:
-            self.data[k][:n] = st[k][:n]
-        self.pos, self.size = int(st["pos"]), n
+    @staticmethod
+    def greedy_network(payload: dict, state_dim: int, n_actions: int) -> nn.Module:
+        """The Q-network of an exported agent (``export()`` + the representation's state size), for evaluation."""
+        q = QNetwork(state_dim, n_actions, payload["hidden"])
+        q.load_state_dict(payload["q"])
+        return q

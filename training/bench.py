@@ -1,4 +1,4 @@
-"""Speed benchmark of the learning code: the ``vae`` and ``agent`` sections, beside what they measure.
+"""Speed benchmark of the learning code: the ``vae``, ``agent`` and ``methods`` sections, beside what they measure.
 
     python -m training.bench --json [--only agent] [--steps N]      # make bench: every section
 
@@ -7,17 +7,19 @@ measure the simulator and the dataset builder) and runs that module's CLI, so ``
 prints one JSON object with all of them and ``--only NAME`` picks any one. ``sumo_bev``
 itself imports nothing from ``training``: the layers point one way.
 
-vae    CPU-profile VAE training img/s with the real loader vs tensors in memory; encoder latency.
-agent  closed-loop training speed on intersection5 at 100 vehicles, per method in
-       ``--methods`` (default ``ours``): agent decisions/s, gradient updates/s, simulated
-       seconds per wall second against raw libsumo with the same options, and where the time
-       goes (shares of the 1-env run).
+vae      CPU-profile VAE training img/s with the real loader vs tensors in memory; encoder latency.
+agent    closed-loop training speed of ``ours`` on intersection5 at 100 vehicles: agent
+         decisions/s, simulated seconds per wall second against raw libsumo with the same
+         options, and where the time goes (shares of the 1-env run).
+methods  the cost of each method of :data:`COST_METHODS` (ours vs dqn_cnn_e2e): decisions/s,
+         gradient updates/s and time shares of the same short run.
 """
 from __future__ import annotations
 
 import shutil
 import sys
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 from sumo_bev import bench as core
@@ -32,48 +34,67 @@ def vae_section(args) -> dict:
     return core._round(vae_bench())
 
 
+@contextmanager
+def _untrained_vae(prefix: str):
+    """A temporary folder holding an untrained CPU-profile VAE (rec, plan, pred): speed does not need training."""
+    from training.vae import write_untrained_checkpoint
+
+    tmp = Path(tempfile.mkdtemp(prefix=prefix))
+    try:
+        write_untrained_checkpoint(tmp / "vae.pt", heads=("rec", "plan", "pred"), profile="cpu")
+        yield tmp, tmp / "vae.pt"
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _timed_run(method: str, encoder: Path, steps: int, num_envs: int, out: Path) -> tuple[dict, dict]:
+    """A short training run of `method` on intersection5 at 100 vehicles (speed control, default decision interval
+    and trainer settings); returns its summary and the seconds spent in SUMO and the raster (in-process envs)."""
+    from training.dqn import DQNConfig, Stage, train
+
+    timer = PartTimer()
+
+    def instrument(venv):
+        for e in getattr(venv, "envs", []):  # in-process envs only (num_envs=1)
+            timer.wrap(e.unwrapped.bridge, "step", "sumo")
+            timer.wrap(e.unwrapped.renderer, "render", "raster")
+
+    cfg = DQNConfig(scenario="intersection5", method=method, encoder=str(encoder), total_steps=steps, num_envs=num_envs,
+                    control="speed", learning_starts=min(100, steps // 4), curriculum=[Stage(100, 0)],
+                    progress=False, checkpoint_every=10**9)
+    return train(cfg, out, instrument=instrument), dict(timer.acc)
+
+
+def _shares(summary: dict, parts: dict) -> dict:
+    t = summary["time_s"]
+    total = t["total"]
+    parts = {"sumo": parts.get("sumo", 0.0), "raster": parts.get("raster", 0.0), "encoder": t["encode"],
+             "dqn_update": t["update"], "act": t["act"], "replay_store": t["store"]}
+    parts["env_other"] = t["env"] - parts["sumo"] - parts["raster"]
+    parts["loop_other"] = total - sum(parts.values())
+    return {k: round(v / total, 3) for k, v in parts.items()}
+
+
 @section("agent")
 def agent_section(args) -> dict:
     """Closed-loop DQN training speed on intersection5 at 100 vehicles (env + encoder + DQN update), the
     default decision interval and the tables' speed control: agent steps/s and simulated seconds per
     wall second, against raw SUMO with the same options measured in the same run."""
     from sumo_bev.config import EnvConfig
-    from training.dqn import DQNConfig, Stage, train
-    from training.vae import write_untrained_checkpoint
 
-    tmp = Path(tempfile.mkdtemp(prefix="sumo-bev-bench-agent-"))
     out = {}
-    try:
-        enc = tmp / "vae.pt"
-        write_untrained_checkpoint(enc, heads=("rec", "plan", "pred"), profile="cpu")  # speed does not need training
+    with _untrained_vae("sumo-bev-bench-agent-") as (tmp, enc):
         raw = measure_raw("intersection5", 100, max(500, args.steps), args.blocks, args.seed, control="speed")
         step_length = EnvConfig().sim.step_length
         out["raw_sim_s_per_s"] = round(raw["raw_steps_per_s"] * step_length, 1)
         for n in (1, 2):
-            timer = PartTimer()
-
-            def instrument(venv):
-                for e in getattr(venv, "envs", []):  # in-process envs only (num_envs=1)
-                    timer.wrap(e.unwrapped.bridge, "step", "sumo")
-                    timer.wrap(e.unwrapped.renderer, "render", "raster")
-
-            steps = max(200, args.steps // 5)
-            cfg = DQNConfig(scenario="intersection5", method="ours", encoder=str(enc), total_steps=steps, num_envs=n,
-                            control="speed", learning_starts=min(100, steps // 4), curriculum=[Stage(100, 0)],
-                            progress=False, checkpoint_every=10**9)
-            summary = train(cfg, tmp / f"run{n}", instrument=instrument)
+            summary, parts = _timed_run("ours", enc, max(200, args.steps // 5), n, tmp / f"run{n}")
             sfx = f"{n}_env{'s' if n > 1 else ''}"
             out[f"steps_per_s_{sfx}"] = round(summary["steps_per_s"], 1)
             out[f"sim_s_per_s_{sfx}"] = round(summary["sim_s_per_s"], 1)
             if n == 1:
-                t = summary["time_s"]
-                total = t["total"]
-                parts = {"sumo": timer.acc.get("sumo", 0.0), "raster": timer.acc.get("raster", 0.0), "encoder": t["encode"],
-                         "dqn_update": t["update"], "act": t["act"], "replay_store": t["store"]}
-                parts["env_other"] = t["env"] - parts["sumo"] - parts["raster"]
-                parts["loop_other"] = total - sum(parts.values())
-                out["share"] = {k: round(v / total, 3) for k, v in parts.items()}
-                out["overhead_share"] = round(1.0 - (parts["sumo"] + parts["raster"] + parts["encoder"]) / total, 3)
+                out["share"] = share = _shares(summary, parts)
+                out["overhead_share"] = round(1.0 - (share["sumo"] + share["raster"] + share["encoder"]), 3)
             log(f"agent: {n} env(s): {summary['steps_per_s']:.1f} steps/s, {summary['sim_s_per_s']:.1f} sim s/s")
         out["sim_s_per_s"] = max(out["sim_s_per_s_1_env"], out["sim_s_per_s_2_envs"])
         out["sim_over_raw"] = round(out["sim_s_per_s"] / out["raw_sim_s_per_s"], 3)
@@ -81,8 +102,29 @@ def agent_section(args) -> dict:
         out["note"] = ("untrained CPU-profile VAE (speed only), hazard on, control 'speed' (no sublane model), default "
                        "decision interval and trainer settings; sim_s_per_s = the better of 1 and 2 envs; raw = one "
                        "libsumo process with the same options, same run; shares from the 1-env run")
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+COST_METHODS = ("ours", "dqn_cnn_e2e")
+
+
+@section("methods")
+def methods_section(args) -> dict:
+    """Cost per method (ours vs dqn_cnn_e2e): decisions/s and gradient updates/s of the same short 1-env run
+    on intersection5 at 100 vehicles, and the share of time in the agent's update (encoder included)."""
+    out = {}
+    with _untrained_vae("sumo-bev-bench-methods-") as (tmp, enc):
+        for m in COST_METHODS:
+            steps = max(200, args.steps // 5)
+            summary, parts = _timed_run(m, enc, steps, 1, tmp / m)
+            out[m] = {"decisions_per_s": round(summary["steps_per_s"], 1),
+                      "gradient_updates_per_s": round(summary["gradient_steps"] / max(summary["time_s"]["update"], 1e-9), 1),
+                      "decisions": summary["steps"], "gradient_steps": summary["gradient_steps"],
+                      "share": _shares(summary, parts)}
+            log(f"methods: {m}: {summary['steps_per_s']:.1f} decisions/s, {summary['gradient_steps']} updates")
+        out["note"] = ("one env in-process, speed control, default DQN settings (batch 64, one update per decision "
+                       "after learning_starts), untrained CPU VAE for ours; gradient_updates_per_s = gradient steps per "
+                       "second of update time (replay sampling included); share.dqn_update = the update's share of the run")
     return out
 
 

@@ -1,11 +1,15 @@
 """Closed-loop DQN on the ego with a curriculum over traffic density (paper §III-C, §IV-D, §V-A).
 
-Reads top to bottom (CleanRL style): config -> envs -> frozen representation -> agent ->
-loop (act, step, store, update, log, checkpoint).
+Reads top to bottom (CleanRL style): config -> method -> envs -> representation -> agent ->
+replay -> loop (act, step, store, update, log, checkpoint). The loop knows no method: the
+registry (training/methods.py, :data:`training.methods.METHODS`) gives each method's
+representation, agent and replay.
 
-* State: ``s = (mu_z, h)`` from a frozen multi-head VAE (training/latent_env.py), encoded
-  once per observation, batched over the vector envs; the replay buffer stores states,
-  not images. Methods pick the VAE and whether h is used (:data:`METHODS`).
+* Observation: for the frozen-VAE methods ``s = (mu_z, h)`` from a frozen multi-head VAE
+  (training/latent_env.py), encoded once per observation, batched over the vector envs; the
+  replay stores states, not images. For ``dqn_cnn_e2e`` the uint8 BEV itself, into a pixel
+  replay (each frame once, next observation by index; its size is checked against
+  ``replay_memory_gb`` before anything runs) and a CNN that learns from the TD loss.
 * Curriculum: background vehicles rise through ``curriculum`` stages (default 0 -> 10 ->
   50 -> 100). ``curriculum_mode='steps'``: a stage lasts ``steps`` agent steps.
   ``'success'``: a stage ends once the success rate over the last ``success_window``
@@ -42,20 +46,8 @@ from sumo_bev.csvio import CSVLog
 from sumo_bev.scenario import ScenarioError
 
 from .device import resolve_device
+from .pixel_dqn import CNNConfig
 from .vector import WorkerDied, make_vector_env
-
-METHODS = {
-    # name: (VAE heads, hazard signal used)
-    "ours": (("rec", "plan", "pred"), True),
-    "dqn_rec": (("rec",), False),
-    "dqn_rec_plan": (("rec", "plan"), False),
-    "dqn_rec_pred": (("rec", "pred"), False),
-    "dqn_rec_plan_pred": (("rec", "plan", "pred"), False),
-}
-
-
-def heads_name(heads) -> str:
-    return "_".join(heads)
 
 
 @dataclass
@@ -73,9 +65,10 @@ class DQNConfig:
     scenario: str = "intersection5"
     """Scenario name or YAML path."""
     method: str = "ours"
-    """ours | dqn_rec | dqn_rec_plan | dqn_rec_pred | dqn_rec_plan_pred (see METHODS)."""
+    """ours | dqn_rec | dqn_rec_plan | dqn_rec_pred | dqn_rec_plan_pred | dqn_cnn_e2e (training/methods.py)."""
     encoder: str = ""
-    """VAE checkpoint; empty = {vae_dir}/{heads}/vae.pt for the method's heads (e.g. runs/vae/rec_plan_pred/vae.pt)."""
+    """VAE checkpoint of a frozen-VAE method; empty = {vae_dir}/{heads}/vae.pt for the method's heads
+    (e.g. runs/vae/rec_plan_pred/vae.pt). Not used by dqn_cnn_e2e."""
     vae_dir: str = "runs/vae"
     control: str = "full"
     """'full' (9 actions, the paper's learning curves) or 'speed' (3 actions + route tracker, the paper's tables)."""
@@ -103,6 +96,11 @@ class DQNConfig:
     -300, red -150) the rare crash targets were fitted like a median and ignored: greedy Q-values
     stayed at +10..+60 one second before a crash (measured). 0.01 puts a crash at -3."""
     buffer_size: int = 100_000
+    """Replay capacity: transitions (frozen-VAE methods) or frames (dqn_cnn_e2e: 45 070 B each at 11x64x64)."""
+    replay_memory_gb: float = 8.0
+    """Upper bound on the replay's memory (GiB); a buffer_size that needs more is refused before the run starts."""
+    cnn: CNNConfig = field(default_factory=CNNConfig)
+    """Pixel encoder of dqn_cnn_e2e (training/pixel_dqn.py); not used by the frozen-VAE methods."""
     batch_size: int = 64
     learning_starts: int = 2_000
     """Agent steps of random-policy data before learning."""
@@ -136,8 +134,11 @@ class DQNConfig:
     starve the SUMO worker processes: measured 6 vs 50+ steps/s on 2 cores), else torch's default."""
 
     def validate(self, where=""):
+        from .methods import METHODS
+
         need = checker(where)
         need(self.method in METHODS, "method", f"unknown method {self.method!r}: choose one of {', '.join(METHODS)}")
+        need(self.replay_memory_gb > 0, "replay_memory_gb", "must be > 0")
         need(self.control in ("full", "speed"), "control", f"must be 'full' or 'speed', got {self.control!r}")
         need(self.total_steps > 0 and self.num_envs >= 1, "total_steps/num_envs", "must be positive")
         need(0 < self.gamma <= 1 and self.lr > 0, "gamma/lr", "gamma in (0, 1], lr > 0")
@@ -148,16 +149,6 @@ class DQNConfig:
              "needs stages with vehicles >= 0 and steps >= 0")
         need(self.curriculum_mode in ("steps", "success"), "curriculum_mode", "must be 'steps' or 'success'")
         need(self.target_update >= 1 and self.train_every >= 1, "target_update/train_every", "must be >= 1")
-
-    def encoder_path(self) -> Path:
-        if self.encoder:
-            return Path(self.encoder)
-        return Path(self.vae_dir) / heads_name(METHODS[self.method][0]) / "vae.pt"
-
-
-def epsilon_at(cfg: DQNConfig, step: int) -> float:
-    frac = min(1.0, step / max(1.0, cfg.eps_fraction * cfg.total_steps))
-    return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
 
 
 class Curriculum:
@@ -217,8 +208,8 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     """
     from torch.utils.tensorboard import SummaryWriter
 
-    from training.agents import DQNAgent, ReplayBuffer
-    from training.latent_env import FrozenRepresentation, LatentVectorObservation
+    from training.agents import Agent
+    from training.methods import get as get_method
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -244,28 +235,32 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     if cfg.torch_threads > 0 or cfg.num_envs > 1:
         torch.set_num_threads(cfg.torch_threads or 1)
 
-    # frozen representation (fails early on a missing or mismatched encoder)
-    heads, use_h = METHODS[cfg.method]
-    enc_path = cfg.encoder_path().resolve()
-    if not enc_path.is_file():
-        raise FileNotFoundError(f"encoder checkpoint for method {cfg.method!r} not found: {enc_path} "
-                                f"(train it with: python -m training.vae --heads {','.join(heads)} --out {enc_path.parent})")
-    rep = FrozenRepresentation(enc_path, use_hazard=use_h, device=str(device), hazard_scale=cfg.hazard_scale)
-    if set(rep.heads) != set(heads):
-        raise ValueError(f"{enc_path}: method {cfg.method!r} needs a VAE with heads {list(heads)}, this one has {list(rep.heads)}")
-
-    # agent, replay, curriculum
+    # method: representation (fails early on a missing or mismatched encoder), agent, replay
+    method = get_method(cfg.method)
+    method.representation.check(cfg, cfg.method)
     curriculum = Curriculum(cfg)
     base_envs = make_vector_env(env_kwargs(cfg, cfg.curriculum[0].vehicles), cfg.num_envs)
-    envs = LatentVectorObservation(base_envs, rep)
+    try:
+        rep = method.representation.build(cfg, device, cfg.method, base_envs.single_observation_space)
+        replay_bytes = method.replay_bytes(rep, cfg)
+        if replay_bytes > cfg.replay_memory_gb * 2**30:
+            raise ConfigError(f"buffer_size: a {method.replay.__name__} of {cfg.buffer_size} needs "
+                              f"{replay_bytes / 2**30:.2f} GiB, above replay_memory_gb={cfg.replay_memory_gb}: "
+                              f"lower buffer_size or raise replay_memory_gb")
+    except BaseException:
+        base_envs.close()
+        raise
+    print(f"[train] {cfg.method}: replay {method.replay.__name__} of {cfg.buffer_size} needs {replay_bytes / 2**30:.3f} GiB "
+          f"(limit replay_memory_gb={cfg.replay_memory_gb})", file=sys.stderr, flush=True)
+    envs = method.representation.wrap(base_envs, rep)
     n_actions = int(envs.single_action_space.n)
-    agent = DQNAgent(rep.state_dim, n_actions, cfg.hidden, cfg.lr, cfg.gamma, cfg.double_dqn, device=device)
-    buffer = ReplayBuffer(cfg.buffer_size, rep.state_dim)
-    step, episodes, updates = 0, 0, 0
+    agent: Agent = method.make_agent(rep, n_actions, cfg, device)
+    buffer = method.make_replay(rep, cfg)
+    step, episodes = 0, 0
     if ck is not None:
-        agent.load_state_dict(ck["agent"])
+        agent.load_state_dict({"updates": ck["updates"], **ck["agent"]})  # older checkpoints kept the count outside
         curriculum.load_state_dict(ck["curriculum"])
-        step, episodes, updates = int(ck["step"]), int(ck["episodes"]), int(ck["updates"])
+        step, episodes = int(ck["step"]), int(ck["episodes"])
         rng = np.random.default_rng()
         rng.bit_generator.state = json.loads(ck["rng"])
         torch.set_rng_state(ck["torch_rng"])
@@ -285,9 +280,9 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
 
     def checkpoint():
         save_atomic({"agent": agent.state_dict(), "curriculum": curriculum.state_dict(), "step": step,
-                     "episodes": episodes, "updates": updates, "config": to_dict(cfg),
+                     "episodes": episodes, "updates": agent.updates, "config": to_dict(cfg),
                      "rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
-                     "encoder": str(enc_path), "method": cfg.method, "state_dim": rep.state_dim,
+                     **method.representation.policy_fields(rep), "method": cfg.method,
                      "n_actions": n_actions, "control": cfg.control, "hidden": list(cfg.hidden)}, ck_path)
         if cfg.save_replay:
             with replacing(out / "replay.npz") as tmp:
@@ -312,15 +307,16 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     try:
         while step < stop:
             c0 = clock()
-            eps = epsilon_at(cfg, step)
-            actions = agent.act(obs, eps, rng) if step >= cfg.learning_starts else rng.integers(0, n_actions, n)
+            eps = agent.exploration(step)
+            actions = agent.act(obs, rng, step) if step >= cfg.learning_starts else rng.integers(0, n_actions, n)
             c1 = clock()
             next_obs, reward, term, trunc, info = envs.step(actions)
             c2 = clock()
             valid = ~prev_done  # NEXT_STEP autoreset: the step after an ending only resets that env
             if valid.any():
-                buffer.add(obs[valid], actions[valid], reward[valid] * cfg.reward_scale, next_obs[valid], term[valid])
-                agent.observe(next_obs[valid])  # input standardisation of the Q-network
+                buffer.add(obs[valid], actions[valid], reward[valid] * cfg.reward_scale, next_obs[valid], term[valid],
+                           env=np.nonzero(valid)[0], ended=(term | trunc)[valid])
+                agent.observe(next_obs[valid])  # e.g. the Q-network's input standardisation
             done = (term | trunc) & valid
             t_now = np.asarray(info.get("time_s", np.zeros(n)), dtype=np.float64)
             sim_s += float(np.sum((t_now - prev_time)[valid]))
@@ -353,11 +349,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
             obs = next_obs
             c3 = clock()
             if step >= cfg.learning_starts and buffer.size >= cfg.batch_size:
-                updates += 1
-                if updates % cfg.train_every == 0:
-                    last = agent.update(buffer.sample(cfg.batch_size, rng))
-                if updates % max(1, cfg.target_update // n) == 0:
-                    agent.sync_target()
+                last = agent.update(buffer, rng) or last  # the agent's own gradient / target schedule
             c4 = clock()
             times["act"] += c1 - c0
             times["env_and_encode"] += c2 - c1
@@ -386,14 +378,14 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
         tb.close()
     checkpoint()
     if step >= cfg.total_steps:
-        save_atomic({"q": agent.q.state_dict(), "config": to_dict(cfg), "state_dim": rep.state_dim,
-                     "n_actions": n_actions, "encoder": str(enc_path), "method": cfg.method, "control": cfg.control,
-                     "hidden": list(cfg.hidden)}, out / "policy.pt")
+        save_atomic({**agent.export(), "config": to_dict(cfg), **method.representation.policy_fields(rep),
+                     "n_actions": n_actions, "method": cfg.method, "control": cfg.control}, out / "policy.pt")
     envs.close()
     times["encode"] = rep.seconds
     times["env"] = times["env_and_encode"] - rep.seconds
     times["total"] = time.time() - t0
-    summary = {"steps": step, "episodes": episodes, "updates": updates, "stage": curriculum.stage,
+    summary = {"steps": step, "episodes": episodes, "updates": agent.updates,
+               "gradient_steps": agent.gradient_steps, "stage": curriculum.stage,
                "steps_per_s": (step - step0) / max(time.time() - t0, 1e-9),
                "sim_s_per_s": sim_s / max(time.time() - t0, 1e-9), "out": str(out), "time_s": times}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -407,11 +399,13 @@ def make_config(file=None, **overrides) -> DQNConfig:
 
 
 def main(argv=None) -> int:
+    from . import methods
+
     ap = argparse.ArgumentParser(prog="python -m training.dqn", description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", help="DQNConfig YAML")
     ap.add_argument("--out", required=True, help="run directory (resumed if it holds checkpoint.pt)")
     ap.add_argument("--scenario")
-    ap.add_argument("--method", help=f"one of {', '.join(METHODS)}")
+    ap.add_argument("--method", help="one of " + ", ".join(methods.METHODS))
     ap.add_argument("--control", choices=["full", "speed"])
     ap.add_argument("--encoder", help="VAE checkpoint (default: {vae_dir}/{heads}/vae.pt)")
     ap.add_argument("--vae-dir", dest="vae_dir")

@@ -31,14 +31,16 @@ def _copy(src: Path, dst: Path):
 def export_run(run: Path, out: Path) -> dict:
     """Export one run directory; returns {'policy': path, 'vae': path}."""
     from evaluation.policies import _find_encoder, read_policy_file
-    from training.dqn import METHODS, heads_name
+    from training.methods import get as get_method, heads_name
 
     run, out = Path(run), Path(out)
     pol_path = run / "policy.pt"
     meta = read_policy_file(pol_path)  # clear errors for a missing or unfinished run
     cfg = meta["config"]
     method, scenario = meta["method"], Path(str(cfg.get("scenario", "scenario"))).stem
-    heads = heads_name(METHODS[method][0])
+    if get_method(method).representation.kind != "frozen_vae":
+        raise ValueError(f"{pol_path}: method {method!r} has no VAE to export beside it (its encoder is in policy.pt)")
+    heads = heads_name(get_method(method).representation.heads)
     enc = _find_encoder(Path(meta["encoder"]), pol_path)
     if not enc.is_file():
         raise FileNotFoundError(f"{pol_path}: its encoder {meta['encoder']} is not there")

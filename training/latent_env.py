@@ -66,6 +66,14 @@ class FrozenRepresentation:
     def state_dim(self) -> int:
         return self.latent_dim + (1 if self.use_hazard else 0)
 
+    @property
+    def state_shape(self) -> tuple[int]:
+        return (self.state_dim,)
+
+    def describe(self) -> dict:
+        return {"encoder": self.checkpoint, "heads": list(self.heads), "use_hazard": self.use_hazard,
+                "state_dim": self.state_dim}
+
     def __call__(self, bev: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
         try:

@@ -1,0 +1,138 @@
+"""``dqn_cnn_e2e``: DQN whose CNN encoder learns end to end from the 11-channel uint8 BEV (paper §V-C baseline).
+
+No VAE: the Q-network is a small convolutional encoder (Nature-DQN shaped, Mnih et al.
+2015, narrowed for a CPU) followed by the same MLP head as the latent DQN, trained by the TD
+loss alone (the gradient flows into the encoder). Everything else is the latent DQN's
+(:class:`training.agents.DQNAgent`: Double DQN, Huber loss, hard target copies, epsilon-greedy),
+so the two differ only in the representation.
+
+Encoder (defaults of :class:`CNNConfig`), on a (B, 11, 64, 64) batch scaled to [0, 1]:
+conv 11->32 8x8/4 (15x15) -> ReLU -> conv 32->64 4x4/2 (6x6) -> ReLU -> conv 64->64 3x3/1
+(4x4) -> ReLU -> flatten (1024) -> linear 256 -> ReLU; then the Q head 256 -> hidden -> actions.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from .agents import DQNAgent, mlp
+
+
+@dataclass
+class CNNConfig:
+    """Pixel encoder of ``dqn_cnn_e2e`` (conv layers, then one linear feature layer)."""
+
+    channels: list[int] = field(default_factory=lambda: [32, 64, 64])
+    """Output channels of the conv layers (Nature DQN: 32, 64, 64)."""
+    kernels: list[int] = field(default_factory=lambda: [8, 4, 3])
+    """Kernel sizes, one per conv layer."""
+    strides: list[int] = field(default_factory=lambda: [4, 2, 1])
+    """Strides, one per conv layer."""
+    features: int = 256
+    """Width of the feature layer after the convolutions (Nature DQN: 512; halved for the CPU)."""
+
+    def validate(self, where=""):
+        from sumo_bev.config import checker
+
+        need = checker(where)
+        need(len(self.channels) == len(self.kernels) == len(self.strides) >= 1, "channels/kernels/strides",
+             "need one entry per conv layer, at least one layer")
+        need(all(v >= 1 for v in self.channels + self.kernels + self.strides) and self.features >= 1,
+             "channels/kernels/strides/features", "must be >= 1")
+
+
+class PixelEncoder(nn.Module):
+    """uint8-valued BEV (B, C, H, W) in 0..255 -> features (B, cfg.features)."""
+
+    def __init__(self, obs_shape, cfg: CNNConfig):
+        super().__init__()
+        layers, c = [], obs_shape[0]
+        for out, k, s in zip(cfg.channels, cfg.kernels, cfg.strides):
+            layers += [nn.Conv2d(c, out, k, s), nn.ReLU()]
+            c = out
+        self.conv = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            flat = self.conv(torch.zeros(1, *obs_shape)).shape[1]
+        self.fc = nn.Sequential(nn.Linear(flat, cfg.features), nn.ReLU())
+        self.features = cfg.features
+
+    def forward(self, x):
+        return self.fc(self.conv(x.float() * (1.0 / 255.0)))
+
+
+class PixelQNetwork(nn.Module):
+    """:class:`PixelEncoder` + the latent DQN's MLP head: BEV pixel values -> Q-values."""
+
+    def __init__(self, obs_shape, n_actions: int, hidden=(128, 64), cfg: CNNConfig | None = None):
+        super().__init__()
+        self.encoder = PixelEncoder(tuple(obs_shape), cfg or CNNConfig())
+        self.head = mlp(self.encoder.features, hidden, n_actions)
+
+    def forward(self, x):
+        return self.head(self.encoder(x))
+
+
+class PixelInput:
+    """The pixel methods' representation: the uint8 BEV batch as it is (the agent's network encodes it)."""
+
+    kind = "pixels"
+    checkpoint = ""
+    heads: tuple[str, ...] = ()
+    use_hazard = False
+
+    def __init__(self, obs_shape):
+        self.state_shape = tuple(int(d) for d in obs_shape)
+        self.state_dim = int(np.prod(self.state_shape))
+        self.input_shape = self.state_shape
+        self.device = torch.device("cpu")  # observations stay numpy; the agent moves them
+        self.seconds = 0.0  # nothing to encode outside the agent
+
+    def __call__(self, bev: np.ndarray) -> np.ndarray:
+        x = np.asarray(bev)
+        if x.ndim == len(self.state_shape):
+            x = x[None]
+        if tuple(x.shape[1:]) != self.state_shape:
+            raise ValueError(f"observation shape {tuple(x.shape[1:])} does not match the policy's input {self.state_shape}")
+        return x
+
+    def describe(self) -> dict:
+        return {"input": "bev_uint8", "obs_shape": list(self.state_shape)}
+
+
+class PixelDQNAgent(DQNAgent):
+    """DQN on BEV pixels: the online network (encoder included) learns from the TD loss; the target
+    network is a hard copy of all of it. Observations stay uint8 up to the network (4x less to move
+    to a GPU than float32)."""
+
+    def __init__(self, obs_shape, n_actions: int, hidden=(128, 64), cnn: CNNConfig | None = None, **dqn):
+        self.obs_shape, self.cnn = tuple(int(d) for d in obs_shape), cnn or CNNConfig()
+        super().__init__(0, n_actions, hidden, q=PixelQNetwork(self.obs_shape, n_actions, hidden, self.cnn), **dqn)
+
+    @classmethod
+    def from_config(cls, obs_shape, n_actions: int, cfg, device) -> "PixelDQNAgent":
+        return cls(obs_shape, n_actions, cfg.hidden, cfg.cnn, **cls.schedule(cfg, device))
+
+    @torch.no_grad()
+    def greedy(self, obs: np.ndarray) -> np.ndarray:
+        q = self.q(torch.as_tensor(np.ascontiguousarray(obs), device=self.device))
+        return q.argmax(dim=1).cpu().numpy()
+
+    def observe(self, obs: np.ndarray) -> None:
+        """Nothing to track: pixels are scaled by 1/255, no running standardisation."""
+
+    def export(self) -> dict:
+        from sumo_bev.config import to_dict
+
+        return {"q": self.q.state_dict(), "hidden": list(self.hidden), "obs_shape": list(self.obs_shape),
+                "cnn": to_dict(self.cnn)}
+
+    @staticmethod
+    def greedy_network(payload: dict, state_dim: int, n_actions: int) -> nn.Module:
+        from sumo_bev.config import from_dict
+
+        q = PixelQNetwork(payload["obs_shape"], n_actions, payload["hidden"], from_dict(CNNConfig, payload["cnn"]))
+        q.load_state_dict(payload["q"])
+        return q
