@@ -47,7 +47,7 @@ def _untrained_vae(prefix: str):
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _timed_run(method: str, encoder: Path, steps: int, num_envs: int, out: Path) -> tuple[dict, dict]:
+def _timed_run(method: str, encoder: Path, steps: int, num_envs: int, out: Path, **overrides) -> tuple[dict, dict]:
     """A short training run of `method` on intersection5 at 100 vehicles (speed control, default decision interval
     and trainer settings); returns its summary and the seconds spent in SUMO and the raster (in-process envs)."""
     from training.dqn import DQNConfig, Stage, train
@@ -61,7 +61,7 @@ def _timed_run(method: str, encoder: Path, steps: int, num_envs: int, out: Path)
 
     cfg = DQNConfig(scenario="intersection5", method=method, encoder=str(encoder), total_steps=steps, num_envs=num_envs,
                     control="speed", learning_starts=min(100, steps // 4), curriculum=[Stage(100, 0)],
-                    progress=False, checkpoint_every=10**9)
+                    progress=False, checkpoint_every=10**9, **overrides)
     return train(cfg, out, instrument=instrument), dict(timer.acc)
 
 
@@ -116,13 +116,13 @@ def methods_section(args) -> dict:
     with _untrained_vae("sumo-bev-bench-methods-") as (tmp, enc):
         for m in COST_METHODS:
             steps = max(200, args.steps // 5)
-            summary, parts = _timed_run(m, enc, steps, 1, tmp / m)
+            summary, parts = _timed_run(m, enc, steps, 1, tmp / m, torch_threads=1)  # as cpu_speed.yaml
             out[m] = {"decisions_per_s": round(summary["steps_per_s"], 1),
                       "gradient_updates_per_s": round(summary["gradient_steps"] / max(summary["time_s"]["update"], 1e-9), 1),
                       "decisions": summary["steps"], "gradient_steps": summary["gradient_steps"],
                       "share": _shares(summary, parts)}
             log(f"methods: {m}: {summary['steps_per_s']:.1f} decisions/s, {summary['gradient_steps']} updates")
-        out["note"] = ("one env in-process, speed control, default DQN settings (batch 64, one update per decision "
+        out["note"] = ("one env in-process, one torch thread (as training/configs/cpu_speed.yaml), speed control, default DQN settings (batch 64, one update per decision "
                        "after learning_starts), untrained CPU VAE for ours; gradient_updates_per_s = gradient steps per "
                        "second of update time (replay sampling included); share.dqn_update = the update's share of the run")
     return out
