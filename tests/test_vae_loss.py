@@ -24,7 +24,7 @@ def fixed_batch():
 
 
 def loss_of(cfg, out, tg, step=0):
-    return vae_loss(out, tg, _weights(cfg), cfg.rec_likelihood, cfg.reduction, pos_weight=_pos_weights(cfg, step, 100))
+    return vae_loss(out, tg, _weights(cfg), cfg.rec_likelihood, cfg.reduction, pos_weight=_pos_weights(cfg, step))
 
 
 def test_paper_preset_reproduces_eq7_numerically():
@@ -52,14 +52,16 @@ def test_balanced_preset_weights_positive_pixels_and_reports_plain_nll():
 
 
 def test_positive_pixel_weights_decay_to_the_plain_nll():
-    cfg = make_config("cpu")                                # 4x / 2x, decaying over 2 epochs
-    assert _pos_weights(cfg, 0, 100) == {"plan": 4.0, "pred": 2.0}
-    assert _pos_weights(cfg, 100, 100) == {"plan": 2.5, "pred": 1.5}
-    assert _pos_weights(cfg, 200, 100) == _pos_weights(cfg, 10_000, 100) == _pos_weights(cfg) == {"plan": 1.0, "pred": 1.0}
-    const = make_config("cpu", pos_weight_decay_epochs=0.0)
-    assert _pos_weights(const, 10_000, 100) == _pos_weights(const) == {"plan": 4.0, "pred": 2.0}
+    cfg = make_config("cpu")                                # 4x / 2x, decaying over the first 2 steps
+    assert _pos_weights(cfg, 0) == {"plan": 4.0, "pred": 2.0}
+    assert _pos_weights(cfg, 1) == {"plan": 2.5, "pred": 1.5}
+    assert _pos_weights(cfg, 2) == _pos_weights(cfg, 10_000) == _pos_weights(cfg) == {"plan": 1.0, "pred": 1.0}
+    slow = make_config("cpu", pos_weight_decay_steps=200)
+    assert _pos_weights(slow, 100) == {"plan": 2.5, "pred": 1.5}
+    const = make_config("cpu", pos_weight_decay_steps=0)
+    assert _pos_weights(const, 10_000) == _pos_weights(const) == {"plan": 4.0, "pred": 2.0}
     out, tg = fixed_batch()
-    late, _ = loss_of(cfg, out, tg, step=200)
+    late, _ = loss_of(cfg, out, tg, step=2)
     paper, _ = loss_of(make_config("cpu", loss="paper", w_kl=cfg.w_kl), out, tg)
     assert float(late) == pytest.approx(float(paper), rel=1e-6)
 
@@ -73,8 +75,8 @@ def test_preset_fields_override_and_bad_values_are_named():
         make_config("cpu", plan_pos_weight=0.0)
     with pytest.raises(ConfigError, match="pred_pos_weight"):
         make_config("cpu", pred_pos_weight=float("nan"))
-    with pytest.raises(ConfigError, match="pos_weight_decay_epochs"):
-        make_config("cpu", pos_weight_decay_epochs=-1.0)
+    with pytest.raises(ConfigError, match="pos_weight_decay_steps"):
+        make_config("cpu", pos_weight_decay_steps=-1)
 
 
 def test_checkpoint_config_from_before_presets_reads_as_paper():

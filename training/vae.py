@@ -54,13 +54,14 @@ CKPT_FORMAT = "sumo-bev-vae/1"
 LOSS_PRESETS: dict[str, dict] = {
     # Paper eq. 7: weights 1 / 1 / 50 / 50, every term the plain NLL summed over an image's pixels.
     "paper": {"w_rec": 1.0, "w_plan": 1.0, "w_pred": 50.0, "w_kl": 50.0, "plan_pos_weight": 1.0,
-              "pred_pos_weight": 1.0, "pos_weight_decay_epochs": 0.0},
+              "pred_pos_weight": 1.0, "pos_weight_decay_steps": 0},
     # Under "paper" the plan head can predict an empty mask for many epochs (0.7 % of its pixels
-    # are path; measured: IoU 0 for 11 of 20 epochs). Here the positive mask pixels weigh 4x (plan)
-    # and 2x (pred) at first, decaying to 1 (plain NLL, calibrated) over 2 epochs, and the KL weight
-    # is 10 instead of 50 (a wider bottleneck). Measurements: README "VAE loss".
+    # are path; measured: IoU 0 for all 8 epochs of the CPU profile in 3 seeds). Here the KL weight
+    # is 10 instead of 50 (a wider bottleneck) and the positive mask pixels weigh 4x (plan) and 2x
+    # (pred) for the first 2 steps only, decaying to the plain NLL: the setting the 3-seed
+    # measurements ran with (training/README.md, docs/results/vae/).
     "balanced": {"w_rec": 1.0, "w_plan": 1.0, "w_pred": 50.0, "w_kl": 10.0, "plan_pos_weight": 4.0,
-                 "pred_pos_weight": 2.0, "pos_weight_decay_epochs": 2.0},
+                 "pred_pos_weight": 2.0, "pos_weight_decay_steps": 2},
 }
 
 
@@ -97,8 +98,8 @@ class VAEConfig:
     """Weight of the positive (path) pixels in the plan cross-entropy (1 = the paper's plain NLL)."""
     pred_pos_weight: float = 2.0
     """Weight of the positive (occupied) pixels in the pred cross-entropy (1 = the paper's plain NLL)."""
-    pos_weight_decay_epochs: float = 2.0
-    """Epochs over which both positive-pixel weights decay linearly to 1 (0 = they stay constant)."""
+    pos_weight_decay_steps: int = 2
+    """Optimisation steps over which both positive-pixel weights decay linearly to 1 (0 = they stay constant)."""
     kl_warmup_steps: int = 0
     """Steps over which the KL weight ramps linearly from 0 to w_kl (0 = constant)."""
     batch_size: int = 64
@@ -180,8 +181,7 @@ class VAEConfig:
         need(self.batch_size >= 2, "batch_size", "must be >= 2 (batch norm)")
         need(self.epochs >= 1, "epochs", "must be >= 1")
         need(self.max_steps >= 0 and self.kl_warmup_steps >= 0, "max_steps/kl_warmup_steps", "must be >= 0")
-        need(math.isfinite(self.pos_weight_decay_epochs) and self.pos_weight_decay_epochs >= 0, "pos_weight_decay_epochs",
-             "must be a finite number >= 0")
+        need(self.pos_weight_decay_steps >= 0, "pos_weight_decay_steps", "must be >= 0")
         need(0.0 <= self.val_fraction < 1.0, "val_fraction", "must be in [0, 1)")
         need(0.0 < self.fraction <= 1.0, "fraction", "must be in (0, 1]")
         need(self.loader in ("auto", "memory", "stream"), "loader", f"must be auto/memory/stream, got {self.loader!r}")
@@ -273,9 +273,9 @@ def _weights(cfg: VAEConfig) -> dict:
     return {"rec": cfg.w_rec, "plan": cfg.w_plan, "pred": cfg.w_pred, "kl": cfg.w_kl}
 
 
-def _pos_weights(cfg: VAEConfig, step: int | None = None, steps_per_epoch: int = 1) -> dict:
+def _pos_weights(cfg: VAEConfig, step: int | None = None) -> dict:
     """Positive-pixel weights at optimisation `step` (None = after any decay)."""
-    decay = cfg.pos_weight_decay_epochs * steps_per_epoch
+    decay = cfg.pos_weight_decay_steps
     left = 1.0 if decay <= 0 else 0.0 if step is None else max(0.0, 1.0 - step / decay)
     return {"plan": 1.0 + (cfg.plan_pos_weight - 1.0) * left, "pred": 1.0 + (cfg.pred_pos_weight - 1.0) * left}
 
@@ -417,7 +417,6 @@ class _Run:
         self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.weights = _weights(cfg)
         self.total_steps = 0          # set by the caller (cosine schedule)
-        self.steps_per_epoch = 1      # set by the caller (decay of the positive-pixel weights)
 
     def tensors(self, batch):
         return to_tensors(batch, self.device, self.channels_last)
@@ -430,7 +429,7 @@ class _Run:
         with _autocast(self.device, self.bf16):
             out = self.model(x)
         loss, terms = vae_loss(out, targets, self.weights, self.cfg.rec_likelihood, self.cfg.reduction,
-                               _kl_scale(self.cfg, step), _pos_weights(self.cfg, step, self.steps_per_epoch))
+                               _kl_scale(self.cfg, step), _pos_weights(self.cfg, step))
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.grad_clip > 0:
