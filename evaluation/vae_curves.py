@@ -12,13 +12,13 @@ run reached the IoU targets.
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from sumo_bev.atomic import replacing, write_text
+from sumo_bev.csvio import read_csv, write_csv_atomic
 
 PANELS = [("plan_iou", "plan IoU"), ("pred_iou", "pred IoU"), ("plan", "plan NLL (nats / image)"),
           ("pred", "pred NLL (nats / image)")]
@@ -28,8 +28,7 @@ def read_val(run) -> list[dict]:
     path = Path(run) / "val.csv"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no val.csv (not a training.vae run folder?)")
-    with path.open(newline="") as f:
-        rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+    rows = [{k: float(v) for k, v in r.items()} for r in read_csv(path)]
     if not rows:
         raise ValueError(f"{path}: no validation rows yet")
     return rows
@@ -109,13 +108,8 @@ def main(argv=None) -> int:
     out = Path(a.out)
     plot(groups, out / "vae_heads.png")
     cols = ["group", "run"] + list(next(iter(next(iter(groups.values())).values()))[0])
-    with replacing(out / "vae_heads.csv") as tmp, open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
-        w.writeheader()
-        for name, runs in groups.items():
-            for run, rows in runs.items():
-                for r in rows:
-                    w.writerow({"group": name, "run": run, **r})
+    write_csv_atomic(out / "vae_heads.csv", cols, [{"group": name, "run": run, **r} for name, runs in groups.items()
+                                                   for run, rows in runs.items() for r in rows])
     write_text(out / "vae_heads.md", summary_table(groups, epochs, targets))
     print(f"{out / 'vae_heads.png'}, {out / 'vae_heads.md'}, {out / 'vae_heads.csv'}")
     return 0
