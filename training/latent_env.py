@@ -41,7 +41,8 @@ def hazard(route, pred, scale: float | None = None):
 class FrozenRepresentation:
     """uint8 BEV (B, 11, H, W) -> float32 states (B, latent_dim [+1]) with a frozen VAE."""
 
-    def __init__(self, checkpoint, use_hazard: bool = True, device: str = "cpu", hazard_scale: float | None = None):
+    def __init__(self, checkpoint, use_hazard: bool = True, device: str = "cpu", hazard_scale: float | None = None,
+                 use_plan: bool = False):
         from training.vae import load_vae
 
         path = Path(checkpoint)
@@ -50,10 +51,14 @@ class FrozenRepresentation:
         heads = model.heads
         if use_hazard and "pred" not in heads:
             raise ValueError(f"{path}: the hazard needs a prediction head, but this VAE has heads {list(heads)}")
+        if use_plan and "plan" not in heads:
+            raise ValueError(f"{path}: the plan extent needs a planning head, but this VAE has heads {list(heads)}")
         c, h, w = ck["input_shape"]
         self.encoder = model.encoder
         self.pred_head = model.decoders["pred"] if use_hazard else None
         self.use_hazard = use_hazard
+        self.plan_head = model.decoders["plan"] if use_plan else None
+        self.use_plan = use_plan
         self.latent_dim = cfg.latent_dim
         self.input_shape = (c, h, w)
         self.hazard_scale = hazard_scale
@@ -64,7 +69,7 @@ class FrozenRepresentation:
 
     @property
     def state_dim(self) -> int:
-        return self.latent_dim + (1 if self.use_hazard else 0)
+        return self.latent_dim + int(self.use_hazard) + int(self.use_plan)
 
     @property
     def state_shape(self) -> tuple[int]:
@@ -72,7 +77,7 @@ class FrozenRepresentation:
 
     def describe(self) -> dict:
         return {"encoder": self.checkpoint, "heads": list(self.heads), "use_hazard": self.use_hazard,
-                "state_dim": self.state_dim}
+                "use_plan": self.use_plan, "state_dim": self.state_dim}
 
     def __call__(self, bev: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
@@ -92,12 +97,18 @@ class FrozenRepresentation:
                              f"({self.checkpoint})")
         x = x.to(self.device).float().mul_(1.0 / 255.0)
         mu, _ = self.encoder(x)
-        mu = mu.float()
-        if not self.use_hazard:
-            return mu.cpu().numpy()
-        pred = torch.sigmoid(self.pred_head(mu).float())[:, 0]
-        h = hazard(x[:, ROUTE], pred, self.hazard_scale)
-        return torch.cat([mu, h[:, None]], dim=1).cpu().numpy()
+        parts = [mu.float()]
+        if self.use_hazard:
+            pred = torch.sigmoid(self.pred_head(mu).float())[:, 0]
+            parts.append(hazard(x[:, ROUTE], pred, self.hazard_scale)[:, None])
+        if self.use_plan:
+            parts.append(plan_extent(torch.sigmoid(self.plan_head(mu).float())[:, 0])[:, None])
+        return torch.cat(parts, dim=1).cpu().numpy()
+
+
+def plan_extent(plan):
+    """g = mean over the pixels of the planning head's mask probabilities, shape (..., H, W) -> (...), in [0, 1]."""
+    return plan.mean(axis=(-2, -1)) if isinstance(plan, np.ndarray) else plan.mean(dim=(-2, -1))
 
 
 def _box(dim: int) -> gym.spaces.Box:
@@ -105,7 +116,7 @@ def _box(dim: int) -> gym.spaces.Box:
 
 
 class LatentObservation(gym.ObservationWrapper):
-    """One env: BEV observation -> (mu_z[, h]) float32."""
+    """One env: BEV observation -> (mu_z[, h][, g]) float32."""
 
     def __init__(self, env: gym.Env, rep: FrozenRepresentation):
         super().__init__(env)

@@ -33,14 +33,17 @@ def heads_name(heads) -> str:
 
 @dataclass(frozen=True)
 class FrozenVAE:
-    """State = mu of a frozen VAE with these heads (+ the hazard h from its prediction head)."""
+    """State = mu of a frozen VAE with these heads (+ the hazard h from its prediction head, + the plan
+    extent g from its planning head when ``plan``)."""
 
     heads: tuple[str, ...]
     hazard: bool
+    plan: bool = False
     kind = "frozen_vae"
 
     def describe(self) -> str:
-        return f"frozen VAE ({', '.join(self.heads)}) mu" + (" + hazard h" if self.hazard else "")
+        return (f"frozen VAE ({', '.join(self.heads)}) mu" + (" + hazard h" if self.hazard else "")
+                + (" + plan extent g" if self.plan else ""))
 
     def encoder_path(self, cfg: DQNConfig) -> Path:
         return Path(cfg.encoder) if cfg.encoder else Path(cfg.vae_dir) / heads_name(self.heads) / "vae.pt"
@@ -61,7 +64,8 @@ class FrozenVAE:
     def load(self, path: Path, device, method: str, hazard_scale=None):
         from .latent_env import FrozenRepresentation
 
-        rep = FrozenRepresentation(path, use_hazard=self.hazard, device=str(device), hazard_scale=hazard_scale)
+        rep = FrozenRepresentation(path, use_hazard=self.hazard, device=str(device), hazard_scale=hazard_scale,
+                                   use_plan=self.plan)
         if set(rep.heads) != set(self.heads):
             raise ValueError(f"{path}: method {method!r} needs a VAE with heads {list(self.heads)}, "
                              f"this one has {list(rep.heads)}")
@@ -127,8 +131,8 @@ class Method:
         return self.replay.nbytes_for(cfg.buffer_size, rep.state_shape)
 
 
-def _vae(name, heads, hazard, summary):
-    return Method(name, FrozenVAE(tuple(heads), hazard), DQNAgent, ReplayBuffer, DQNConfig, summary)
+def _vae(name, heads, hazard, summary, plan=False):
+    return Method(name, FrozenVAE(tuple(heads), hazard, plan), DQNAgent, ReplayBuffer, DQNConfig, summary)
 
 
 METHODS: dict[str, Method] = {m.name: m for m in (
@@ -137,6 +141,8 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     _vae("dqn_rec_plan", ("rec", "plan"), False, "VAE with reconstruction + planning heads"),
     _vae("dqn_rec_pred", ("rec", "pred"), False, "VAE with reconstruction + prediction heads"),
     _vae("dqn_rec_plan_pred", ("rec", "plan", "pred"), False, "VAE with all three heads, no hazard signal"),
+    _vae("ours_plan", ("rec", "plan", "pred"), True, "ours + the plan extent g from the planning head (not in the paper)",
+         plan=True),
     Method("dqn_cnn_e2e", Pixels(), PixelDQNAgent, PixelReplay, DQNConfig,
            "DQN with a CNN encoder learned end to end from the BEV (no VAE)"),
 )}
