@@ -30,7 +30,7 @@ GEN_POLICIES = $(or $(wildcard runs/rl/intersection5/$(METHOD)/seed*/policy.pt),
 .PHONY: help setup nets test demo demo-env bench clean dataset train-vae train-rl evaluate generalise curves reproduce
 
 help:
-	@echo "make setup   - create $(VENV) and install sumo-bev with SUMO, torch and test tools"
+	@echo "make setup   - create $(VENV) and install sumo-bev with SUMO, torch, test tools, ray and stable-baselines3"
 	@echo "make test    - set up if needed, then run the test suite (real SUMO)"
 	@echo "make demo    - set up if needed, then record a short episode under runs/demo/"
 	@echo "make bench   - set up if needed, then print the speed benchmark as JSON"
@@ -46,7 +46,7 @@ help:
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test,ray]'
+	$(PY) -m pip install --quiet -e '.[test,ray,sb3]'
 	$(MAKE) --no-print-directory nets
 	touch $(STAMP)
 
