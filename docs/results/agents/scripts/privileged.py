@@ -90,14 +90,62 @@ class PrivilegedVAE(FrozenVAE):
         return PrivilegedObservation(envs, rep)
 
 
+class PrivilegedPolicy:
+    """Greedy evaluation of a trained ours_priv policy.pt with evaluation.evaluate.run_episode."""
+
+    def __init__(self, policy_path):
+        import torch
+
+        from training.latent_env import FrozenRepresentation
+
+        meta = torch.load(policy_path, map_location="cpu", weights_only=True)
+        self.rep = FrozenRepresentation(meta["encoder"], use_hazard=True)
+        self.q = DQNAgent.greedy_network(meta, self.rep.state_dim + N_EXTRA, int(meta["n_actions"]))
+        self.driver, self.env = RuleDriver(), None
+
+    def reset(self, seed):
+        self.env = None
+
+    def attach(self, env):
+        self.env = env
+        self.driver.attach(env)
+
+    def act(self, bev):
+        import torch
+
+        s = np.concatenate([self.rep(bev), features(self.driver, self.env)[None]], axis=1)
+        with torch.no_grad():
+            return self.q(torch.as_tensor(s)).argmax(1).numpy()
+
+
+def evaluate_policy(policy_path, vehicles, episodes, seed_base, out_csv):
+    import sumo_bev
+    from evaluation.evaluate import run_episode
+    from sumo_bev.csvio import write_csv_atomic
+
+    pol = PrivilegedPolicy(policy_path)
+    env = sumo_bev.make(scenario="intersection5", vehicles=vehicles, aggressive=0.5, control="speed")
+    rows = [run_episode(env, pol, seed_base + k, vehicles, 0.5) for k in range(episodes)]
+    env.close()
+    write_csv_atomic(out_csv, list(rows[0]), rows)
+    for k in ("crash", "success", "red_light", "timeout"):
+        print(k, np.mean([r[k] for r in rows]))
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--config", required=True)
-    ap.add_argument("--encoder", required=True)
+    ap.add_argument("--eval", help="policy.pt to evaluate greedily instead of training")
+    ap.add_argument("--vehicles", type=int, default=100)
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--seed-base", type=int, default=1_200_000_000, help="validation seeds (not the tables' 2**30 set)")
+    ap.add_argument("--config")
+    ap.add_argument("--encoder")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps", type=int)
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
+    if a.eval:
+        return evaluate_policy(a.eval, a.vehicles, a.episodes, a.seed_base, a.out)
     methods.METHODS["ours_priv"] = Method("ours_priv", PrivilegedVAE(("rec", "plan", "pred"), True), DQNAgent,
                                           ReplayBuffer, DQNConfig, "ours + 7 privileged features (diagnostic)")
     cfg = make_config(a.config, method="ours_priv", encoder=a.encoder, seed=a.seed, total_steps=a.steps,
