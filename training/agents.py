@@ -203,13 +203,14 @@ class DQNAgent:
         r = torch.as_tensor(batch["reward"], device=dev)
         s2 = torch.as_tensor(batch["next_state"], device=dev)
         done = torch.as_tensor(batch["terminated"], device=dev, dtype=torch.float32)
+        disc = torch.as_tensor(batch["discount"], device=dev) if "discount" in batch else self.gamma  # n-step rows
         with torch.no_grad():
             if self.double:
                 a2 = self.q(s2).argmax(dim=1, keepdim=True)
                 q_next = self.target(s2).gather(1, a2).squeeze(1)
             else:
                 q_next = self.target(s2).max(dim=1).values
-            target = r + self.gamma * (1.0 - done) * q_next
+            target = r + disc * (1.0 - done) * q_next
         q = self.q(s).gather(1, a[:, None]).squeeze(1)
         loss = F.smooth_l1_loss(q, target)
         self.opt.zero_grad(set_to_none=True)

@@ -88,6 +88,8 @@ class DQNConfig:
     33 decisions = 16 s. The paper's 0.99 at 10 Hz is 10 s."""
     hidden: list[int] = field(default_factory=lambda: [128, 64])
     """Hidden layers of the Q-network (paper: 128, 64)."""
+    n_step: int = 1
+    """Decisions per TD target (n-step returns, frozen-VAE methods): 1 = one-step DQN (the paper)."""
     double_dqn: bool = True
     """Double DQN targets (False = the paper's standard DQN)."""
     reward_scale: float = 0.01
@@ -148,6 +150,9 @@ class DQNConfig:
         need(len(self.curriculum) >= 1 and all(s.vehicles >= 0 and s.steps >= 0 for s in self.curriculum), "curriculum",
              "needs stages with vehicles >= 0 and steps >= 0")
         need(self.curriculum_mode in ("steps", "success"), "curriculum_mode", "must be 'steps' or 'success'")
+        need(self.n_step >= 1, "n_step", f"must be >= 1, got {self.n_step}")
+        need(self.n_step == 1 or METHODS[self.method].replay.__name__ == "ReplayBuffer", "n_step",
+             f"n-step returns need a state replay; method {self.method!r} uses {METHODS[self.method].replay.__name__}")
         need(self.target_update >= 1 and self.train_every >= 1, "target_update/train_every", "must be >= 1")
 
 

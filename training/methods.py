@@ -128,7 +128,8 @@ class Method:
 
     def replay_bytes(self, rep, cfg) -> int:
         """Bytes the replay of ``cfg.buffer_size`` will take (checked against ``cfg.replay_memory_gb``)."""
-        return self.replay.nbytes_for(cfg.buffer_size, rep.state_shape)
+        n_step = {"n_step": cfg.n_step} if getattr(cfg, "n_step", 1) > 1 else {}  # only state replays take n-step rows
+        return self.replay.nbytes_for(cfg.buffer_size, rep.state_shape, **n_step)
 
 
 def _vae(name, heads, hazard, summary, plan=False):

@@ -9,7 +9,12 @@ allocated) and save/load their contents (``state_dict`` -> ``replay.npz`` on res
 
 * :class:`ReplayBuffer`: a ring of (state, action, reward, next_state, terminated) rows; the
   states are the frozen representation's vectors (84 B each for ``ours``), so storing the
-  next state twice costs nothing worth saving.
+  next state twice costs nothing worth saving. With ``n_step`` > 1 each row is an n-step
+  transition: reward = sum_k gamma^k r_k over up to n decisions of one environment,
+  next_state = the state n decisions later, and a ``discount`` column = gamma^m (m = the
+  decisions folded in: fewer at an episode's end; a terminated ending still zeroes the
+  bootstrap through ``terminated``). The newest n - 1 decisions of each environment wait in a
+  pending queue that a resume does not restore (the interrupted episode is not resumed either).
 * :class:`PixelReplay`: uint8 images, each observed frame stored once. Every environment
   writes its own ring of frames; a transition is "slot k -> slot k+1" of that ring, so the
   next observation is found by index. An episode of L decisions takes L + 1 slots (its
@@ -29,8 +34,13 @@ class ReplayBuffer:
 
     FIELDS = ("state", "action", "reward", "next_state", "terminated")
 
-    def __init__(self, capacity: int, state_dim: int):
+    def __init__(self, capacity: int, state_dim: int, n_step: int = 1, gamma: float = 0.99):
+        if int(n_step) < 1:
+            raise ValueError(f"n_step must be >= 1, got {n_step!r}")
         self.capacity = int(capacity)
+        self.n_step, self.gamma = int(n_step), float(gamma)
+        self.pending: dict[int, list[tuple]] = {}
+        """Per environment: its newest decisions not yet folded into an n-step row."""
         self.data = {
             "state": np.zeros((capacity, state_dim), np.float32),
             "action": np.zeros(capacity, np.int64),
@@ -38,23 +48,52 @@ class ReplayBuffer:
             "next_state": np.zeros((capacity, state_dim), np.float32),
             "terminated": np.zeros(capacity, np.bool_),
         }
+        if self.n_step > 1:
+            self.FIELDS = self.FIELDS + ("discount",)
+            self.data["discount"] = np.zeros(capacity, np.float32)
         self.pos = 0
         self.size = 0
 
     @classmethod
     def from_config(cls, state_shape, cfg) -> "ReplayBuffer":
-        return cls(cfg.buffer_size, int(np.prod(state_shape)))
+        return cls(cfg.buffer_size, int(np.prod(state_shape)), getattr(cfg, "n_step", 1), cfg.gamma)
 
     @staticmethod
-    def nbytes_for(capacity: int, state_shape) -> int:
-        """Bytes of a buffer of ``capacity`` transitions of states of ``state_shape``."""
-        return int(capacity) * (2 * 4 * int(np.prod(state_shape)) + 8 + 4 + 1)
+    def nbytes_for(capacity: int, state_shape, n_step: int = 1) -> int:
+        """Bytes of a buffer of ``capacity`` transitions of states of ``state_shape`` (+ the discount column when n-step)."""
+        return int(capacity) * (2 * 4 * int(np.prod(state_shape)) + 8 + 4 + 1 + (4 if n_step > 1 else 0))
 
     def add(self, state, action, reward, next_state, terminated, env=None, ended=None):
-        """Add a batch of transitions (first axis = transitions); ``env``/``ended`` are not needed here."""
+        """Add a batch of transitions (first axis = transitions). With n_step > 1, ``env`` (which environment
+        each came from) and ``ended`` (terminated or truncated) are needed to chain an environment's decisions."""
+        if self.n_step == 1:
+            return self._write(state, action, reward, next_state, terminated)
+        if env is None or ended is None:
+            raise ValueError("an n-step ReplayBuffer needs env= and ended= with every add")
+        rows = []
+        for j in range(len(action)):
+            q = self.pending.setdefault(int(env[j]), [])
+            q.append((state[j], action[j], float(reward[j]), next_state[j], bool(terminated[j])))
+            if len(q) == self.n_step:
+                rows.append(self._fold(q))
+                q.pop(0)
+            if ended[j]:
+                while q:
+                    rows.append(self._fold(q))
+                    q.pop(0)
+        if rows:
+            cols = list(zip(*rows))
+            self._write(*(np.asarray(c) for c in cols))
+
+    def _fold(self, q):
+        """The n-step row that starts at q[0]: (state, action, discounted reward sum, last next_state, terminated, gamma^m)."""
+        ret = sum(self.gamma ** k * t[2] for k, t in enumerate(q))
+        return q[0][0], q[0][1], ret, q[-1][3], q[-1][4], self.gamma ** len(q)
+
+    def _write(self, state, action, reward, next_state, terminated, discount=None):
         n = len(action)
         idx = (self.pos + np.arange(n)) % self.capacity
-        for k, v in zip(self.FIELDS, (state, action, reward, next_state, terminated)):
+        for k, v in zip(self.FIELDS, (state, action, reward, next_state, terminated, discount)):
             self.data[k][idx] = v
         self.pos = int((self.pos + n) % self.capacity)
         self.size = int(min(self.size + n, self.capacity))
