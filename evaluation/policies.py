@@ -4,8 +4,9 @@ Every policy maps a batch of uint8 BEV observations ``(B, 11, H, W)`` to integer
 ``(B,)`` (:class:`Policy`). A trained policy is its method's representation (the registry
 :data:`training.methods.METHODS`: a frozen VAE's state pipeline,
 :class:`training.latent_env.FrozenRepresentation` with the method's hazard flag, or the BEV
-pixels as they are for ``dqn_cnn_e2e``) followed by the exported Q-network (the pixel
-method's includes its CNN encoder), acting greedily (argmax Q).
+pixels as they are for the pixel methods) followed by the exported greedy network (the pixel
+methods' includes their CNN encoder), acting greedily: argmax Q for the DQN methods, argmax of
+the actor's probabilities for the discrete-SAC methods ``sac_ae`` and ``curl``.
 
     from evaluation.policies import load_policy
     pi = load_policy("runs/rl/intersection5/ours/seed0/policy.pt")      # trained (DQN)
@@ -212,6 +213,7 @@ def is_scripted(spec: str) -> bool:
 def read_policy_file(path) -> dict:
     """policy.pt / checkpoint.pt of training.dqn as a dict with keys q, method, control, n_actions, state_dim,
     hidden, encoder, config and ``export`` (what the agent's ``export()`` wrote: the payload its class loads).
+    ``q`` is the greedy network's weights: the Q-network of a DQN method, encoder + actor of a SAC method.
     FileNotFoundError / ValueError with the file's name."""
     path = Path(path)
     if not path.is_file():
@@ -221,8 +223,10 @@ def read_policy_file(path) -> dict:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - torch raises many types for bad files
         raise ValueError(f"{path}: unreadable policy checkpoint: {e}") from None
-    if isinstance(ck, dict) and "q" not in ck and isinstance(ck.get("agent"), dict) and "q" in ck["agent"]:
-        ck = {**ck, "q": ck["agent"]["q"], "cnn": (ck.get("config") or {}).get("cnn")}  # trainer checkpoint.pt: online net
+    agent = ck.get("agent") if isinstance(ck, dict) else None
+    if isinstance(agent, dict) and "q" not in ck and ("q" in agent or "policy" in agent):  # trainer checkpoint.pt:
+        cfg = ck.get("config") or {}  # the online network (DQN: Q-network; SAC: encoder + actor)
+        ck = {**ck, "q": agent["q"] if "q" in agent else agent["policy"], "cnn": cfg.get("cnn"), "sac": cfg.get("sac")}
     need = ("q", "method", "state_dim", "n_actions", "encoder")
     if not isinstance(ck, dict) or any(k not in ck for k in need):
         missing = [k for k in need if not isinstance(ck, dict) or k not in ck]

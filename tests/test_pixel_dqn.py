@@ -36,9 +36,14 @@ def test_every_registered_agent_fits_the_agent_protocol():
     pixel = PixelDQNAgent((11, 64, 64), 3, cnn=SMALL_CNN)
     assert isinstance(latent, Agent) and isinstance(pixel, Agent)
     assert not isinstance(ReplayBuffer(4, 2), Agent)  # the check is not vacuous
-    for m in METHODS.values():
-        assert issubclass(m.agent, DQNAgent) and hasattr(m.agent, "from_config") and hasattr(m.agent, "greedy_network")
+    cfg = _pixel_cfg()
+    for m in METHODS.values():  # every registered agent, built as the trainer builds it
+        shape = (21,) if m.representation.kind == "frozen_vae" else (11, 64, 64)
+        agent = m.agent.from_config(shape, 3, cfg, "cpu")
+        assert isinstance(agent, Agent) and agent.n_actions == 3, m.name
+        assert hasattr(m.agent, "greedy_network") and m.hparams is not None
         assert m.representation.kind in ("frozen_vae", "pixels") and m.summary
+    assert {"ours", "dqn_cnn_e2e", "sac_ae", "curl"} <= set(METHODS)
     assert get("dqn_cnn_e2e").replay is PixelReplay and get("ours").replay is ReplayBuffer
     assert get("ours").representation.heads == ("rec", "plan", "pred") and get("ours").representation.hazard
     with pytest.raises(ValueError, match="unknown method 'sac_magic'"):

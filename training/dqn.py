@@ -47,6 +47,7 @@ from sumo_bev.scenario import ScenarioError
 
 from .device import resolve_device
 from .pixel_dqn import CNNConfig
+from .sac import SACConfig
 from .vector import WorkerDied, make_vector_env
 
 
@@ -65,7 +66,8 @@ class DQNConfig:
     scenario: str = "intersection5"
     """Scenario name or YAML path."""
     method: str = "ours"
-    """ours | dqn_rec | dqn_rec_plan | dqn_rec_pred | dqn_rec_plan_pred | dqn_cnn_e2e (training/methods.py)."""
+    """ours | dqn_rec | dqn_rec_plan | dqn_rec_pred | dqn_rec_plan_pred | ours_plan | dqn_cnn_e2e | sac_ae | curl
+    (training/methods.py)."""
     encoder: str = ""
     """VAE checkpoint of a frozen-VAE method; empty = {vae_dir}/{heads}/vae.pt for the method's heads
     (e.g. runs/vae/rec_plan_pred/vae.pt). Not used by dqn_cnn_e2e."""
@@ -96,11 +98,16 @@ class DQNConfig:
     -300, red -150) the rare crash targets were fitted like a median and ignored: greedy Q-values
     stayed at +10..+60 one second before a crash (measured). 0.01 puts a crash at -3."""
     buffer_size: int = 100_000
-    """Replay capacity: transitions (frozen-VAE methods) or frames (dqn_cnn_e2e: 45 070 B each at 11x64x64)."""
+    """Replay capacity: transitions (frozen-VAE methods) or frames (pixel methods: 45 070 B each at 11x64x64)."""
     replay_memory_gb: float = 8.0
     """Upper bound on the replay's memory (GiB); a buffer_size that needs more is refused before the run starts."""
     cnn: CNNConfig = field(default_factory=CNNConfig)
     """Pixel encoder of dqn_cnn_e2e (training/pixel_dqn.py); not used by the frozen-VAE methods."""
+    sac: SACConfig = field(default_factory=SACConfig)
+    """Agent of sac_ae and curl (discrete SAC, training/sac.py: encoder, heads, learning rates, entropy target,
+    Polyak rates, update frequencies; ``ae`` and ``curl`` sub-sections). These methods also use gamma,
+    batch_size, train_every, learning_starts, reward_scale and buffer_size, not lr/hidden/double_dqn/
+    target_update/eps_*. Not used by the DQN methods."""
     batch_size: int = 64
     learning_starts: int = 2_000
     """Agent steps of random-policy data before learning."""
@@ -365,6 +372,9 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                 tr_log.write(row)
                 for k in ("td_loss", "q_mean", "epsilon", "steps_per_s"):
                     tb.add_scalar(f"train/{k}", row[k], step)
+                for k, v in last.items():  # the agent's other losses (SAC: actor, alpha, entropy, rec/curl)
+                    if k not in row:
+                        tb.add_scalar(f"train/{k}", v, step)
                 next_log += cfg.log_every
             if step >= next_ck:
                 checkpoint()

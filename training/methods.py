@@ -11,8 +11,9 @@ Representations:
 * :class:`FrozenVAE` (``ours`` and the ablations): the frozen multi-head VAE's mu, plus the
   hazard h when ``hazard`` (training/latent_env.py); the VAE with exactly ``heads`` is
   ``{vae_dir}/{heads}/vae.pt`` unless ``encoder`` names one.
-* :class:`Pixels` (``dqn_cnn_e2e``): the uint8 BEV itself; the agent's own encoder learns
-  from it (training/pixel_dqn.py).
+* :class:`Pixels` (``dqn_cnn_e2e``, ``sac_ae``, ``curl``): the uint8 BEV itself; the agent's
+  own encoder learns from it (training/pixel_dqn.py: the TD loss; training/sac.py: discrete
+  SAC's critic loss + an auto-encoder or a contrastive loss).
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from .agents import Agent, DQNAgent
 from .dqn import DQNConfig
 from .pixel_dqn import PixelDQNAgent, PixelInput
 from .replay import PixelReplay, ReplayBuffer
+from .sac import CURLAgent, SACAEAgent, SACConfig
 
 
 def heads_name(heads) -> str:
@@ -89,9 +91,11 @@ class Pixels:
     kind = "pixels"
     heads: tuple[str, ...] = ()
     hazard: bool = False
+    learned_by: str = "TD loss"
+    """What trains the agent's encoder (for describe())."""
 
     def describe(self) -> str:
-        return "11-channel uint8 BEV, CNN encoder learned end to end (TD loss)"
+        return f"11-channel uint8 BEV, CNN encoder learned end to end ({self.learned_by})"
 
     def check(self, cfg: DQNConfig, method: str) -> None:
         pass
@@ -115,7 +119,8 @@ class Method:
     replay: type
     """Replay class: ReplayBuffer (state vectors) or PixelReplay (uint8 frames, next by index)."""
     hparams: type
-    """Hyper-parameters dataclass of a run of this method."""
+    """The dataclass of this method's agent hyper-parameters: DQNConfig for the DQN methods, SACConfig (a run's
+    ``DQNConfig.sac`` section) for the SAC methods."""
     summary: str
     """One line for tables and the README."""
 
@@ -145,6 +150,10 @@ METHODS: dict[str, Method] = {m.name: m for m in (
          plan=True),
     Method("dqn_cnn_e2e", Pixels(), PixelDQNAgent, PixelReplay, DQNConfig,
            "DQN with a CNN encoder learned end to end from the BEV (no VAE)"),
+    Method("sac_ae", Pixels(learned_by="critic loss + RAE reconstruction"), SACAEAgent, PixelReplay, SACConfig,
+           "SAC-AE (Yarats et al. 2019): discrete SAC, encoder trained by the critic and a regularised auto-encoder"),
+    Method("curl", Pixels(learned_by="critic loss + contrastive InfoNCE on random crops"), CURLAgent, PixelReplay,
+           SACConfig, "CURL (Laskin et al. 2020): discrete SAC on random crops, encoder trained by the critic and InfoNCE"),
 )}
 
 

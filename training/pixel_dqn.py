@@ -44,18 +44,37 @@ class CNNConfig:
              "channels/kernels/strides/features", "must be >= 1")
 
 
+def conv_layers(in_channels: int, cfg: CNNConfig) -> list[nn.Module]:
+    """Conv-ReLU layers of ``cfg`` (no padding), the convolutional part of every pixel encoder
+    (dqn_cnn_e2e here, sac_ae and curl in training/sac.py)."""
+    layers, c = [], int(in_channels)
+    for out, k, s in zip(cfg.channels, cfg.kernels, cfg.strides):
+        layers += [nn.Conv2d(c, out, k, s), nn.ReLU()]
+        c = out
+    return layers
+
+
+def conv_sizes(obs_shape, cfg: CNNConfig) -> list[tuple[int, int]]:
+    """Spatial sizes (H, W) of the input and after each conv layer of ``cfg`` (no padding)."""
+    h, w = int(obs_shape[-2]), int(obs_shape[-1])
+    out = [(h, w)]
+    for k, s in zip(cfg.kernels, cfg.strides):
+        h, w = (h - k) // s + 1, (w - k) // s + 1
+        if h < 1 or w < 1:
+            raise ValueError(f"pixel encoder: input {tuple(obs_shape)} is too small for conv kernels {cfg.kernels} "
+                             f"with strides {cfg.strides}")
+        out.append((h, w))
+    return out
+
+
 class PixelEncoder(nn.Module):
     """uint8-valued BEV (B, C, H, W) in 0..255 -> features (B, cfg.features)."""
 
     def __init__(self, obs_shape, cfg: CNNConfig):
         super().__init__()
-        layers, c = [], obs_shape[0]
-        for out, k, s in zip(cfg.channels, cfg.kernels, cfg.strides):
-            layers += [nn.Conv2d(c, out, k, s), nn.ReLU()]
-            c = out
-        self.conv = nn.Sequential(*layers, nn.Flatten())
-        with torch.no_grad():
-            flat = self.conv(torch.zeros(1, *obs_shape)).shape[1]
+        self.conv = nn.Sequential(*conv_layers(obs_shape[0], cfg), nn.Flatten())
+        h, w = conv_sizes(obs_shape, cfg)[-1]
+        flat = cfg.channels[-1] * h * w
         self.fc = nn.Sequential(nn.Linear(flat, cfg.features), nn.ReLU())
         self.features = cfg.features
 
