@@ -11,8 +11,8 @@ vae      CPU-profile VAE training img/s with the real loader vs tensors in memor
 agent    closed-loop training speed of ``ours`` on intersection5 at 100 vehicles: agent
          decisions/s, simulated seconds per wall second against raw libsumo with the same
          options, and where the time goes (shares of the 1-env run).
-methods  the cost of each method of :data:`COST_METHODS` (ours vs dqn_cnn_e2e): decisions/s,
-         gradient updates/s and time shares of the same short run.
+methods  the cost of each method of :data:`COST_METHODS` (ours, dqn_cnn_e2e, sac_ae, curl):
+         decisions/s, gradient updates/s and time shares of the same short run.
 """
 from __future__ import annotations
 
@@ -105,12 +105,12 @@ def agent_section(args) -> dict:
     return out
 
 
-COST_METHODS = ("ours", "dqn_cnn_e2e")
+COST_METHODS = ("ours", "dqn_cnn_e2e", "sac_ae", "curl")
 
 
 @section("methods")
 def methods_section(args) -> dict:
-    """Cost per method (ours vs dqn_cnn_e2e): decisions/s and gradient updates/s of the same short 1-env run
+    """Cost per method (ours, dqn_cnn_e2e, sac_ae, curl): decisions/s and gradient updates/s of the same short 1-env run
     on intersection5 at 100 vehicles, and the share of time in the agent's update (encoder included)."""
     out = {}
     with _untrained_vae("sumo-bev-bench-methods-") as (tmp, enc):
@@ -123,7 +123,9 @@ def methods_section(args) -> dict:
                       "share": _shares(summary, parts)}
             log(f"methods: {m}: {summary['steps_per_s']:.1f} decisions/s, {summary['gradient_steps']} updates")
         out["note"] = ("one env in-process, one torch thread (as training/configs/cpu_speed.yaml), speed control, default DQN settings (batch 64, one update per decision "
-                       "after learning_starts), untrained CPU VAE for ours; gradient_updates_per_s = gradient steps per "
+                       "after learning_starts; the SAC methods with their default sac: section), untrained CPU VAE for ours; "
+                       "a SAC gradient step = critic + (every 2nd) actor/alpha + the auto-encoder or contrastive step; "
+                       "gradient_updates_per_s = gradient steps per "
                        "second of update time (replay sampling included); share.dqn_update = the update's share of the run")
     return out
 
