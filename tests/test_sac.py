@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from sumo_bev.config import ConfigError, from_dict
 from training.agents import Agent
@@ -15,7 +16,7 @@ from training.methods import METHODS, get
 from training.pixel_dqn import CNNConfig
 from training.replay import PixelReplay
 from training.sac import (CURLAgent, CURLConfig, SACAEAgent, SACConfig, SACDecoder, SACEncoder, crop_at,
-                          random_crop)
+                          random_crop, soft_update)
 
 pytestmark = pytest.mark.usefixtures("one_simulation", "one_torch_thread")
 ENV = {"sim": {"warmup_s": 2.0, "lateral_resolution": 0.0, "random_signal_offset": False}, "decision_s": 0.1}
@@ -127,6 +128,43 @@ def test_decoder_mirrors_the_encoder_and_crops_are_the_frame_windows():
     assert torch.equal(padded[:, :, 2:, 2:], x[:, :, :8, :8]) and torch.equal(padded[:, :, 0, 2:], x[:, :, 0, :8])
     crops = random_crop(x, 6, 0, np.random.default_rng(1))
     assert not all(torch.equal(crops[i], crops[0]) for i in range(3)) or not torch.equal(crops, crop_at(x, 6, 0))
+
+
+@pytest.mark.parametrize("method", list(AGENTS))
+def test_which_loss_trains_which_part(method):
+    """The actor sees the encoder's features detached; the representation loss trains the encoder (and the
+    decoder / W), not the actor or the critic heads; targets move only by Polyak averaging."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    agent = _agent(method)
+    batch = _bandit_replay().sample(16, rng)
+    obs, _ = agent.views(batch, rng)
+
+    def snap():
+        return {k: [p.detach().clone() for p in m.parameters()] for k, m in
+                (("encoder", agent.encoder), ("actor", agent.actor), ("critic", agent.critic),
+                 ("aux", nn.ModuleList(agent.aux.values())), ("target", agent.encoder_target))}
+
+    def changed(before):
+        return {k for k, ps in before.items() if not all(torch.equal(p, q) for p, q in zip(ps, snap()[k]))}
+
+    before = snap()
+    agent.actor_step(obs)
+    assert changed(before) == {"actor"}
+    before = snap()
+    out = agent.aux_step(batch, obs, rng, 0)
+    assert changed(before) == {"encoder", "aux"} and out
+    agent = _agent(method)  # fresh: its target encoder equals its encoder
+    before = snap()
+    tau = agent.sac.encoder_tau
+    agent.learn(batch, rng)  # gradient step 0: critic, actor, targets, representation
+    assert changed(before) == {"encoder", "actor", "critic", "aux", "target"}
+    p0, t0, p1, t1 = before["encoder"][0], before["target"][0], agent.encoder.conv[0].weight, agent.encoder_target.conv[0].weight
+    assert torch.equal(p0, t0) and 0 < (t1 - t0).norm() < 0.5 * (p1 - p0).norm()  # moved a tau-step towards it
+    a, b = nn.Linear(3, 2), nn.Linear(3, 2)
+    wa, wb = a.weight.detach().clone(), b.weight.detach().clone()
+    soft_update(a, b, tau)
+    assert torch.allclose(b.weight, wb + tau * (wa - wb)) and torch.equal(a.weight, wa)
 
 
 # --------------------------------------------------------------------------------------

@@ -9,7 +9,9 @@ representation, agent and replay.
   (training/latent_env.py), encoded once per observation, batched over the vector envs; the
   replay stores states, not images. For ``dqn_cnn_e2e`` the uint8 BEV itself, into a pixel
   replay (each frame once, next observation by index; its size is checked against
-  ``replay_memory_gb`` before anything runs) and a CNN that learns from the TD loss.
+  ``replay_memory_gb`` before anything runs) and a CNN that learns from the TD loss; ``sac_ae``
+  and ``curl`` use the same pixel replay with a discrete-SAC agent (training/sac.py, the
+  ``sac`` section; 'epsilon' in the logs is then its temperature alpha).
 * Curriculum: background vehicles rise through ``curriculum`` stages (default 0 -> 10 ->
   50 -> 100). ``curriculum_mode='steps'``: a stage lasts ``steps`` agent steps.
   ``'success'``: a stage ends once the success rate over the last ``success_window``
