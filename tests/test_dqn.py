@@ -211,3 +211,21 @@ def test_replay_buffer_wraps_and_samples():
     buf2 = ReplayBuffer(5, 3)
     buf2.load_state_dict(st)
     np.testing.assert_array_equal(buf2.data["state"], buf.data["state"])
+
+
+def test_plan_extent_state_is_mu_h_and_the_planning_heads_mean(encoders):
+    from training.latent_env import plan_extent
+    from training.methods import get
+
+    assert plan_extent(np.ones((2, 4, 4)) * 0.25).tolist() == [0.25, 0.25]
+    rep = get("ours_plan").representation.load(encoders / "rec_plan_pred" / "vae.pt", "cpu", "ours_plan")
+    assert rep.state_dim == 22 and rep.describe()["use_plan"]
+    bev = np.random.default_rng(0).integers(0, 255, (3, 11, 64, 64), dtype=np.uint8)
+    s = rep(bev)
+    x = torch.as_tensor(bev).float() / 255
+    mu = rep.encoder(x)[0]
+    g = torch.sigmoid(rep.model.decoders["plan"](mu))[:, 0].mean(dim=(-2, -1))
+    np.testing.assert_allclose(s[:, -1], g.detach().numpy(), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(s[:, :21], FrozenRepresentation(encoders / "rec_plan_pred" / "vae.pt")(bev), rtol=1e-5)
+    with pytest.raises(ValueError, match="planning head"):
+        FrozenRepresentation(encoders / "rec" / "vae.pt", use_hazard=False, use_plan=True)
