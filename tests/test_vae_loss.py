@@ -102,3 +102,26 @@ def test_default_loss_learns_a_sparse_plan_mask_within_a_few_hundred_frames(tmp_
     train(make_config("cpu", loss="paper", max_steps=21, **kw), tmp_path / "paper")
     err = capsys.readouterr().err
     assert "plan head validation IoU 0.000 after epoch 1" in err, err
+
+
+def test_signal_weight_weighs_the_lit_signal_pixels_of_the_colour_reconstruction():
+    from sumo_bev import channels
+    from training.vae import _rec_pixel_weight
+
+    out, tg = fixed_batch()
+    cfg = make_config("cpu")
+    assert cfg.signal_weight == 1.0 and _rec_pixel_weight(cfg, torch.zeros(1, 11, 64, 64)) is None
+    x = torch.zeros(4, 11, 64, 64)
+    x[:, channels.INDEX["tl_red"], 10:12, 20:30] = 1.0  # 20 lit pixels per image
+    x[:, channels.INDEX["tl_green"], 40, 5:10] = 1.0    # 5 more
+    heavy = make_config("cpu", signal_weight=5.0)
+    w = _rec_pixel_weight(heavy, x)
+    assert w.shape == (4, 1, 64, 64) and int((w == 5.0).sum()) == 4 * 25 and int((w == 1.0).sum()) == 4 * (4096 - 25)
+    plain, t_plain = vae_loss(out, tg, _weights(heavy), pos_weight=_pos_weights(heavy))
+    weighted, t_w = vae_loss(out, tg, _weights(heavy), pos_weight=_pos_weights(heavy), rec_pixel_weight=w)
+    per = torch.nn.functional.binary_cross_entropy_with_logits(out["rec"], tg["rec"], reduction="none")
+    extra = (per * (w - 1.0)).flatten(1).sum(1).mean()
+    assert float(weighted - plain) == pytest.approx(float(extra), rel=1e-4) and float(extra) > 0
+    assert float(t_w["rec"]) == pytest.approx(float(t_plain["rec"]))  # reported terms stay the plain NLL
+    with pytest.raises(ConfigError, match="signal_weight"):
+        make_config("cpu", signal_weight=0.5)

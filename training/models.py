@@ -224,14 +224,17 @@ def kl_per_dim(mu, logvar):
 
 
 def vae_loss(out: dict, targets: dict, weights: dict, rec_likelihood: str = "bce",
-             reduction: str = "sum", kl_weight_scale: float = 1.0, pos_weight: dict | None = None):
+             reduction: str = "sum", kl_weight_scale: float = 1.0, pos_weight: dict | None = None,
+             rec_pixel_weight=None):
     """Paper eq. 7. ``targets``: float tensors in [0, 1] ('rec' (N,3,H,W), 'plan'/'pred' (N,1,H,W)).
 
     ``weights`` maps 'rec', 'plan', 'pred', 'kl' to w1..w4. Returns ``(total, terms)``; ``terms``
     holds the unweighted NLL of each configured head and 'kl' (detached floats are the
     caller's business). ``kl_weight_scale`` multiplies w4 (KL warm-up). ``pos_weight`` maps
     'plan' / 'pred' to a weight of the cross-entropy of that mask's positive pixels in the
-    optimised total (absent or 1 = the plain NLL of eq. 7); ``terms`` always report the plain NLL.
+    optimised total (absent or 1 = the plain NLL of eq. 7); ``rec_pixel_weight`` (N, 1, H, W) weighs
+    the colour reconstruction's pixels in the optimised total (None = all 1); ``terms`` always
+    report the plain NLL.
     """
     if reduction not in ("sum", "mean"):
         raise ValueError(f"reduction must be 'sum' or 'mean', got {reduction!r}")
@@ -249,7 +252,9 @@ def vae_loss(out: dict, targets: dict, weights: dict, rec_likelihood: str = "bce
             per = F.binary_cross_entropy_with_logits(logits, y, reduction="none")
         terms[h] = _reduce(per, reduction)
         pw = (pos_weight or {}).get(h, 1.0) if h != "rec" else 1.0
-        if pw != 1.0:
+        if h == "rec" and rec_pixel_weight is not None:
+            optimised[h] = terms[h] + _reduce(per * (rec_pixel_weight.float() - 1.0), reduction)
+        elif pw != 1.0:
             # BCE with the positive pixels weighted: NLL + (w - 1) * y * softplus(-logits)
             optimised[h] = terms[h] + (pw - 1.0) * _reduce(y * F.softplus(-logits), reduction)
         else:

@@ -100,6 +100,9 @@ class VAEConfig:
     """Weight of the positive (occupied) pixels in the pred cross-entropy (1 = the paper's plain NLL)."""
     pos_weight_decay_steps: int = 2
     """Optimisation steps over which both positive-pixel weights decay linearly to 1 (0 = they stay constant)."""
+    signal_weight: float = 1.0
+    """Weight of the colour reconstruction's pixels where the input shows a traffic light (tl_green, tl_yellow or
+    tl_red on): a few dozen pixels of a 64x64 image that decide stop or go (1 = every pixel alike, the paper)."""
     kl_warmup_steps: int = 0
     """Steps over which the KL weight ramps linearly from 0 to w_kl (0 = constant)."""
     batch_size: int = 64
@@ -182,6 +185,7 @@ class VAEConfig:
         need(self.epochs >= 1, "epochs", "must be >= 1")
         need(self.max_steps >= 0 and self.kl_warmup_steps >= 0, "max_steps/kl_warmup_steps", "must be >= 0")
         need(self.pos_weight_decay_steps >= 0, "pos_weight_decay_steps", "must be >= 0")
+        need(self.signal_weight >= 1.0, "signal_weight", f"must be >= 1 (1 = plain), got {self.signal_weight}")
         need(0.0 <= self.val_fraction < 1.0, "val_fraction", "must be in [0, 1)")
         need(0.0 < self.fraction <= 1.0, "fraction", "must be in (0, 1]")
         need(self.loader in ("auto", "memory", "stream"), "loader", f"must be auto/memory/stream, got {self.loader!r}")
@@ -278,6 +282,18 @@ def _pos_weights(cfg: VAEConfig, step: int | None = None) -> dict:
     decay = cfg.pos_weight_decay_steps
     left = 1.0 if decay <= 0 else 0.0 if step is None else max(0.0, 1.0 - step / decay)
     return {"plan": 1.0 + (cfg.plan_pos_weight - 1.0) * left, "pred": 1.0 + (cfg.pred_pos_weight - 1.0) * left}
+
+
+SIGNAL_CHANNELS = [ch.INDEX[c] for c in ("tl_green", "tl_yellow", "tl_red")]
+
+
+def _rec_pixel_weight(cfg: VAEConfig, x):
+    """(N, 1, H, W) weights of the colour reconstruction's pixels: ``signal_weight`` where a signal channel of the
+    input x (float, [0, 1]) is on, 1 elsewhere; None when signal_weight is 1."""
+    if cfg.signal_weight == 1.0:
+        return None
+    lit = (x[:, SIGNAL_CHANNELS].amax(dim=1, keepdim=True) > 0.5).float()
+    return 1.0 + (cfg.signal_weight - 1.0) * lit
 
 
 def _lr_at(cfg: VAEConfig, step: int, total_steps: int) -> float:
@@ -429,7 +445,7 @@ class _Run:
         with _autocast(self.device, self.bf16):
             out = self.model(x)
         loss, terms = vae_loss(out, targets, self.weights, self.cfg.rec_likelihood, self.cfg.reduction,
-                               _kl_scale(self.cfg, step), _pos_weights(self.cfg, step))
+                               _kl_scale(self.cfg, step), _pos_weights(self.cfg, step), _rec_pixel_weight(self.cfg, x))
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.grad_clip > 0:
@@ -452,7 +468,7 @@ class _Run:
             with _autocast(self.device, self.bf16):
                 out = self.model(x, sample=False)
             loss, terms = vae_loss(out, targets, self.weights, self.cfg.rec_likelihood, self.cfg.reduction,
-                                   pos_weight=_pos_weights(self.cfg))
+                                   pos_weight=_pos_weights(self.cfg), rec_pixel_weight=_rec_pixel_weight(self.cfg, x))
             m = len(x)
             sums["loss"] = sums.get("loss", 0.0) + float(loss) * m
             for k, v in terms.items():
