@@ -49,6 +49,7 @@ from sumo_bev.scenario import ScenarioError
 
 from .device import resolve_device
 from .pixel_dqn import CNNConfig
+from .replay import ReplayBuffer
 from .sac import SACConfig
 from .vector import WorkerDied, make_vector_env
 
@@ -160,7 +161,7 @@ class DQNConfig:
              "needs stages with vehicles >= 0 and steps >= 0")
         need(self.curriculum_mode in ("steps", "success"), "curriculum_mode", "must be 'steps' or 'success'")
         need(self.n_step >= 1, "n_step", f"must be >= 1, got {self.n_step}")
-        need(self.n_step == 1 or METHODS[self.method].replay.__name__ == "ReplayBuffer", "n_step",
+        need(self.n_step == 1 or issubclass(METHODS[self.method].replay, ReplayBuffer), "n_step",
              f"n-step returns need a state replay; method {self.method!r} uses {METHODS[self.method].replay.__name__}")
         need(self.target_update >= 1 and self.train_every >= 1, "target_update/train_every", "must be >= 1")
 
