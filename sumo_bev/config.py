@@ -277,7 +277,8 @@ REWARD_PRESETS: dict[str, dict] = {
     # The paper's per-step weights at its 0.1 s step (speed term up to +10 per step, -0.1 per step, ...),
     # written as rates: at step_length 0.1 s every step gets exactly the paper's value.
     "paper": {"collision": -200.0, "speed_weight": 10.0, "overspeed": -100.0, "off_route": -10.0, "steer": -5.0,
-              "lateral_accel": -2.0, "red_light": -10.0, "time": -1.0, "off_road": -200.0, "goal": 0.0},
+              "lateral_accel": -2.0, "red_light": -10.0, "time": -1.0, "off_road": -200.0, "goal": 0.0,
+              "headway": 0.0},
 }
 """Named reward weight sets; ``reward={'preset': 'paper'}`` starts from one (other fields still override)."""
 
@@ -320,6 +321,14 @@ class RewardConfig:
     CARLA's kerbs keep a car on the map, SUMO does not, so leaving is treated like a crash."""
     goal: float = 0.0
     """Added when the goal is reached (the paper has no goal bonus)."""
+    headway: float = 0.0
+    """Per metre driven while the bumper gap to the vehicle ahead in the route corridor is below
+    ``headway_gap_m + headway_s * speed``, times the shortfall fraction (1 - gap / safe gap): closing in
+    on a leader costs, standing behind one does not. 0 = off (the paper has no such term)."""
+    headway_gap_m: float = 2.0
+    """Safe bumper gap at standstill (metres) of the headway term."""
+    headway_s: float = 1.0
+    """Time headway of the headway term's safe gap (seconds)."""
 
     PRESETS = REWARD_PRESETS  # (class attribute, not a field: from_dict starts from PRESETS[preset])
 
@@ -331,6 +340,8 @@ class RewardConfig:
                 need(math.isfinite(v), where, f.name, f"must be a finite number, got {v!r}")
         need(self.target_speed > 0, where, "target_speed", "must be > 0")
         need(self.off_route_distance > 0, where, "off_route_distance", "must be > 0")
+        need(self.headway <= 0, where, "headway", f"is a penalty: must be <= 0, got {self.headway}")
+        need(self.headway_gap_m > 0 and self.headway_s >= 0, where, "headway_gap_m/headway_s", "need headway_gap_m > 0, headway_s >= 0")
 
 
 @dataclass

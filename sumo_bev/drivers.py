@@ -52,20 +52,6 @@ class RuleConfig:
     """Route distance ahead in which obstacles and stop lines are considered."""
 
 
-def _project_many(route, pts: np.ndarray, s_lo: float, s_hi: float):
-    """(distance to the route, arc length) of points (N, 2), searching route segments between arc lengths s_lo..s_hi."""
-    a = max(0, int(np.searchsorted(route.cum, s_lo, side="right")) - 1)
-    b = min(len(route.seg_len), int(np.searchsorted(route.cum, s_hi, side="left")) + 1)
-    st, vec, ln = route.seg_start[a:b], route.seg_vec[a:b], route.seg_len[a:b]
-    rel = pts[:, None, :] - st[None]
-    t = np.clip((rel * vec[None]).sum(-1) / (ln * ln)[None], 0.0, 1.0)
-    near = st[None] + t[..., None] * vec[None]
-    d2 = ((near - pts[:, None, :]) ** 2).sum(-1)
-    i = np.argmin(d2, axis=1)
-    rows = np.arange(len(pts))
-    return np.sqrt(d2[rows, i]), route.cum[a + i] + t[rows, i] * ln[i]
-
-
 class RuleDriver:
     """Privileged rule-based driver (see module docstring); ``act(env)`` returns an action index."""
 
@@ -128,7 +114,7 @@ class RuleDriver:
         v = env.bridge.libsumo.vehicle
         speed = np.array([v.getSpeed(ids[k]) for k in near])
         yaw = boxes.poses[near, 2]
-        d, s = _project_many(route, pos[near], s_e - 15.0, s_e + c.look_ahead_m)
+        d, s = route.project_many(pos[near], s_e - 15.0, s_e + c.look_ahead_m)
         in_corr = d < c.corridor_m
         # vehicles in the path ahead
         for k in np.nonzero(in_corr & (s > s_e))[0]:
@@ -147,7 +133,7 @@ class RuleDriver:
             dirs = np.stack([np.cos(yaw[cand]), np.sin(yaw[cand])], -1)
             fut = pos[near[cand]][:, None, :] + (speed[cand][:, None, None] * ts[None, :, None]) * dirs[:, None, :]
             n_c, n_t = fut.shape[:2]
-            df, sf = _project_many(route, fut.reshape(-1, 2), s_e - 15.0, s_e + c.look_ahead_m)
+            df, sf = route.project_many(fut.reshape(-1, 2), s_e - 15.0, s_e + c.look_ahead_m)
             df, sf = df.reshape(n_c, n_t), sf.reshape(n_c, n_t)
             enters = (df < c.corridor_m + 0.5) & (sf > s_front - 1.0)
             a_go = max(float(self.acc_of.max()), 0.1)

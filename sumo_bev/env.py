@@ -29,7 +29,7 @@ from .bridge import SimulationError, SumoBridge
 from .channels import CHANNELS, to_rgb
 from .config import ConfigError, EnvConfig, merge
 from .ego import EgoState, action_table, pure_pursuit, step_bicycle
-from .events import EventDetector
+from .events import EventDetector, leader_gap
 from .geometry import Boxes, front_from_centre, wrap_angle
 from .netmap import NetMap
 from .raster import BEVRenderer
@@ -37,7 +37,8 @@ from .scenario import Scenario, load
 from .traffic import check_capacity, start_traffic
 
 
-REWARD_TERMS = ("collision", "speed", "off_route", "steer", "lateral_accel", "red_light", "time", "off_road", "goal")
+REWARD_TERMS = ("collision", "speed", "off_route", "steer", "lateral_accel", "red_light", "time", "off_road", "goal",
+                "headway")
 SIGNAL_STREAM = 7
 """Second entry of the seed sequence [episode_seed, SIGNAL_STREAM] that draws the signal offsets."""
 SELF_SEED_LIMIT = 2**30
@@ -274,7 +275,17 @@ class SumoBEVEnv(gym.Env):
             "time": w.time * dt,
             "off_road": w.off_road if ev.off_road else 0.0,
             "goal": w.goal if ev.goal_reached else 0.0,
+            "headway": self._headway_term(s, ev) if w.headway else 0.0,
         }
+
+    def _headway_term(self, s: EgoState, ev) -> float:
+        """headway * shortfall fraction * metres driven this step (0 when the gap is safe)."""
+        w = self.cfg.reward
+        safe = w.headway_gap_m + w.headway_s * s.speed
+        gap = leader_gap(self.route, ev.progress, self.cfg.ego.length_m, self.others)
+        if gap >= safe:
+            return 0.0
+        return w.headway * min(1.0, 1.0 - gap / safe) * s.speed * self.dt
 
     def _info(self, ev, terms) -> dict:
         s = self.ego

@@ -7,7 +7,8 @@
 - route distance and progress: the ego centre's distance to, and arc length along, the
   route centre line;
 - goal: progress past the goal point while within `goal_tolerance_m` of the route;
-- off-road: the ego centre is outside the drivable area (lanes and junctions).
+- off-road: the ego centre is outside the drivable area (lanes and junctions);
+- leader gap (:func:`leader_gap`): bumper gap to the nearest vehicle in the route corridor ahead.
 """
 from __future__ import annotations
 
@@ -37,6 +38,27 @@ class Events:
                 "red_light_tls": list(self.red_light_tls), "route_distance": self.route_distance,
                 "off_route": self.off_route, "progress": self.progress, "goal_reached": self.goal_reached,
                 "off_road": self.off_road}
+
+
+def leader_gap(route: Polyline, s_ego: float, ego_length: float, others: Boxes, corridor_m: float = 1.9,
+               look_ahead_m: float = 40.0) -> float:
+    """Metres from the ego's front bumper to the rear of the nearest vehicle ahead whose centre lies
+    within ``corridor_m`` of the route centre line (arc lengths along the route; inf if none within
+    ``look_ahead_m``). s_ego: the ego centre's arc length on the route."""
+    if len(others) == 0:
+        return float("inf")
+    p, _ = route.point_at(s_ego)
+    pos = others.poses[:, :2]
+    near = np.nonzero(np.hypot(pos[:, 0] - p[0], pos[:, 1] - p[1]) < look_ahead_m + 10.0)[0]
+    if len(near) == 0:
+        return float("inf")
+    d, s = route.project_many(pos[near], s_ego - 5.0, s_ego + look_ahead_m + 5.0)
+    ahead = (d < corridor_m) & (s > s_ego)
+    if not ahead.any():
+        return float("inf")
+    gaps = s[ahead] - 0.5 * others.length[near[ahead]] - (s_ego + 0.5 * ego_length)
+    gap = float(gaps.min())
+    return gap if gap <= look_ahead_m else float("inf")
 
 
 def collisions(ego_pose, ego_length: float, ego_width: float, others: Boxes, ids: list[str]) -> list[str]:

@@ -196,6 +196,19 @@ class Polyline:
         i = int(np.argmin(d2))
         return math.sqrt(d2[i]), float(self.cum[a + i] + t[i] * ln[i]), a + i
 
+    def project_many(self, pts: np.ndarray, s_lo: float, s_hi: float):
+        """(distance to the line, arc length) of points (N, 2) in metres, searching the segments between arc lengths s_lo..s_hi."""
+        a = max(0, int(np.searchsorted(self.cum, s_lo, side="right")) - 1)
+        b = min(len(self.seg_len), int(np.searchsorted(self.cum, s_hi, side="left")) + 1)
+        st, vec, ln = self.seg_start[a:b], self.seg_vec[a:b], self.seg_len[a:b]
+        rel = pts[:, None, :] - st[None]
+        t = np.clip((rel * vec[None]).sum(-1) / (ln * ln)[None], 0.0, 1.0)
+        near = st[None] + t[..., None] * vec[None]
+        d2 = ((near - pts[:, None, :]) ** 2).sum(-1)
+        i = np.argmin(d2, axis=1)
+        rows = np.arange(len(pts))
+        return np.sqrt(d2[rows, i]), self.cum[a + i] + t[rows, i] * ln[i]
+
     def point_at(self, s):
         """World point and heading (yaw) at arc length s (clamped to the path)."""
         s = min(max(float(s), 0.0), self.length)

@@ -9,7 +9,7 @@ import pytest
 
 from conftest import ACCEL, BRAKE, COAST, RIGHT, S_COAST, ahead_of_ego, ego_frame, lane_point, park_vehicle
 from sumo_bev.config import RewardConfig
-from sumo_bev.events import collisions
+from sumo_bev.events import collisions, leader_gap
 from sumo_bev.geometry import Boxes, Polyline, centre_from_front, yaw_from_sumo_angle
 
 pytestmark = pytest.mark.usefixtures("one_simulation")
@@ -239,3 +239,54 @@ def test_leaving_the_road_ends_the_episode(make_env):
     # off the right edge of the right-hand lane: the centre is about half a lane from the route
     lane_w = env.nm.lanes[env.route_edges[0] + "_0"].width
     assert 0.5 * lane_w - 0.2 < info["events"]["route_distance"] < 0.5 * lane_w + 1.0
+
+
+def test_leader_gap_on_a_straight_route():
+    route = Polyline(np.array([[0.0, 0.0], [100.0, 0.0]]))
+    boxes = Boxes(np.array([[30.0, 0.5, 0.0], [20.0, 5.0, 0.0], [5.0, 0.0, 0.0]]), np.full(3, 4.0), np.full(3, 1.8))
+    # ego centre at s = 10, 4.5 m long: front bumper at 12.25; the car at x = 30 (rear at 28) is the leader,
+    # the one at y = 5 is outside the corridor, the one at x = 5 is behind
+    assert leader_gap(route, 10.0, 4.5, boxes) == pytest.approx(28.0 - 12.25)
+    assert leader_gap(route, 10.0, 4.5, boxes, look_ahead_m=10.0) == math.inf
+    assert leader_gap(route, 10.0, 4.5, Boxes.empty()) == math.inf
+
+
+@pytest.mark.timeout(60)
+def test_headway_term_charges_closing_in_on_a_leader_not_standing_behind_it(make_env):
+    w = {"headway": -10.0, "headway_gap_m": 2.0, "headway_s": 1.0}
+    env = make_env("intersection5", seed=0, sim={"warmup_s": 0.0}, ego={"initial_speed": 5.0}, reward=w)
+    env.reset()
+    park_vehicle(env, "parked", ahead_of_ego(env, 20.0), env.ego.yaw)
+    seen_far = seen_near = False
+    for _ in range(100):
+        _, reward, term, trunc, info = env.step(ACCEL)
+        if term:
+            break
+        gap = ego_frame(env, env.others.poses[env.other_ids.index("parked"), :2])[0] - EGO_L
+        safe = 2.0 + 1.0 * info["speed"]
+        hw = info["reward_terms"]["headway"]
+        if gap >= safe:
+            assert hw == 0.0
+            seen_far = True
+        else:
+            assert hw == pytest.approx(-10.0 * (1 - gap / safe) * info["speed"] * 0.1, rel=1e-6)
+            assert hw < 0
+            seen_near = True
+        assert reward == pytest.approx(sum(info["reward_terms"].values()))
+    assert term and info["events"]["collision"] and seen_far and seen_near
+    env.close()  # one libsumo simulation per process
+    # standing still close behind the leader costs nothing
+    still = make_env("intersection5", seed=0, sim={"warmup_s": 0.0}, ego={"initial_speed": 0.0}, reward=w)
+    still.reset()
+    park_vehicle(still, "parked", ahead_of_ego(still, 5.5), still.ego.yaw)
+    for _ in range(30):
+        _, _, term, _, info = still.step(BRAKE)
+    assert not term and info["speed"] == 0.0 and info["reward_terms"]["headway"] == 0.0
+    still.close()
+    # off by default
+    env2 = make_env("intersection5", seed=0, sim={"warmup_s": 0.0}, ego={"initial_speed": 5.0})
+    env2.reset()
+    park_vehicle(env2, "parked", ahead_of_ego(env2, 12.0), env2.ego.yaw)  # inside the safe gap within 10 steps
+    for _ in range(10):
+        _, _, _, _, info = env2.step(ACCEL)
+        assert info["reward_terms"]["headway"] == 0.0
