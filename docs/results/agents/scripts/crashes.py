@@ -1,6 +1,6 @@
 """Diagnostic: what kind of crash does a policy have? (validation seeds only)
 
-Runs a policy greedily on intersection5 (speed control, 50 % aggressive) and, at every
+Runs a policy greedily (speed control; intersection5 with 50 % aggressive drivers unless told) and, at every
 collision, records the other vehicle's place and heading in the ego frame (x forward, y left,
 metres), both speeds (m/s), whether the other is an aggressive (red-running) driver, and what
 the rule driver's obstacle search saw one decision before (red light / vehicle ahead /
@@ -47,9 +47,9 @@ def _trail_item(t, other) -> str:
     return f"{a}@{speed:.1f}:({c * dx + s * dy:.1f},{-s * dx + c * dy:.1f})"
 
 
-def run(policy, seed: int, vehicles: int) -> dict:
+def run(policy, seed: int, vehicles: int, aggressive: float) -> dict:
     env = policy._env
-    obs, info = env.reset(seed=seed, options={"vehicles": vehicles, "aggressive": 0.5})
+    obs, info = env.reset(seed=seed, options={"vehicles": vehicles, "aggressive": aggressive})
     u = env.unwrapped
     policy.reset(seed)
     if hasattr(policy, "attach"):
@@ -95,6 +95,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("policy")
     ap.add_argument("--privileged", action="store_true", help="policy.pt of the privileged diagnostic")
+    ap.add_argument("--scenario", default="intersection5")
+    ap.add_argument("--aggressive", type=float, default=0.5)
     ap.add_argument("--vehicles", type=int, default=100)
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--seed-base", type=int, default=1_200_000_000)
@@ -105,8 +107,8 @@ def main():
         pol = PrivilegedPolicy(a.policy)
     else:
         pol = load_policy(a.policy, control="speed")
-    pol._env = sumo_bev.make(scenario="intersection5", vehicles=a.vehicles, aggressive=0.5, control="speed")
-    rows = [run(pol, a.seed_base + k, a.vehicles) for k in range(a.episodes)]
+    pol._env = sumo_bev.make(scenario=a.scenario, vehicles=a.vehicles, aggressive=a.aggressive, control="speed")
+    rows = [run(pol, a.seed_base + k, a.vehicles, a.aggressive) for k in range(a.episodes)]
     pol._env.close()
     keys = list(dict.fromkeys(k for r in rows for k in r))
     write_csv_atomic(a.out, keys, [{k: r.get(k, "") for k in keys} for r in rows])
