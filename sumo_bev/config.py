@@ -356,10 +356,16 @@ class TrafficConfig:
     """Probability that an aggressive driver ignores a foe with right of way at a junction."""
     monitor_red: bool = False
     """Record background vehicles crossing red stop lines (costs ~0.1 ms/step at 100 vehicles)."""
+    vehicles_mix: list[int] = field(default_factory=list)
+    """If not empty: each episode draws its vehicle count from this list (uniformly, from the episode
+    seed's own stream), replacing `vehicles`; a reset option 'vehicles' still wins. A mixed-density
+    training stage (training curricula) uses it; [] = always `vehicles`."""
 
     def validate(self, where=""):
         need(self.vehicles >= 0, where, "vehicles", f"must be >= 0, got {self.vehicles}")
         need(0.0 <= self.aggressive <= 1.0, where, "aggressive", f"must be in [0, 1], got {self.aggressive}")
+        need(all(isinstance(v, int) and v >= 0 for v in self.vehicles_mix), where, "vehicles_mix",
+             f"must be a list of vehicle counts >= 0, got {self.vehicles_mix!r}")
         need(0.0 <= self.ignore_foe_prob <= 1.0, where, "ignore_foe_prob", f"must be in [0, 1], got {self.ignore_foe_prob}")
 
 

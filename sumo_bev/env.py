@@ -41,6 +41,8 @@ REWARD_TERMS = ("collision", "speed", "off_route", "steer", "lateral_accel", "re
                 "headway")
 SIGNAL_STREAM = 7
 """Second entry of the seed sequence [episode_seed, SIGNAL_STREAM] that draws the signal offsets."""
+MIX_STREAM = 8
+"""Second entry of the seed sequence [episode_seed, MIX_STREAM] that draws a mixed-density episode's vehicle count."""
 SELF_SEED_LIMIT = 2**30
 """Episode seeds the env draws itself lie in [0, 2**30); evaluation uses seeds from 2**30 up (disjoint)."""
 INSERT_CLEARANCE_M = 8.0
@@ -94,7 +96,8 @@ class SumoBEVEnv(gym.Env):
         self._sumo_drives = False
         self.signal_offsets: dict[str, float] = {}
         self.episode_seed: int | None = None
-        check_capacity(self.nm, c.traffic.vehicles)
+        for n in [c.traffic.vehicles, *c.traffic.vehicles_mix]:
+            check_capacity(self.nm, n)
         self.base_traffic = c.traffic  # what reset() uses without options; see set_traffic()
 
     # ---- episode ----------------------------------------------------------------
@@ -113,6 +116,12 @@ class SumoBEVEnv(gym.Env):
             except ConfigError as e:
                 raise ValueError(str(e)) from None
         self.episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, SELF_SEED_LIMIT))
+        if tc.vehicles_mix and "vehicles" not in traffic_over:
+            mix = tc.vehicles_mix
+            tc = merge(tc, {"vehicles": int(mix[np.random.default_rng([self.episode_seed, MIX_STREAM]).integers(len(mix))])},
+                       "traffic")
+        self.episode_vehicles = tc.vehicles
+        """Background vehicles this episode keeps in the network (the target, not the count on the map)."""
         rng = np.random.default_rng(self.episode_seed)
         spec = self.scenario.spec
         self.bridge.start(self.episode_seed)
@@ -163,11 +172,16 @@ class SumoBEVEnv(gym.Env):
         info = self._info(None, {})
         return obs, info
 
-    def set_traffic(self, vehicles: int | None = None, aggressive: float | None = None):
-        """Change the traffic of every later episode (curricula; works through vector envs' ``call``)."""
-        upd = {k: v for k, v in (("vehicles", vehicles), ("aggressive", aggressive)) if v is not None}
+    def set_traffic(self, vehicles: int | None = None, aggressive: float | None = None,
+                    vehicles_mix: list[int] | None = None):
+        """Change the traffic of every later episode (curricula; works through vector envs' ``call``).
+
+        vehicles_mix: a list = each later episode draws its count from it; [] = back to `vehicles`."""
+        upd = {k: v for k, v in (("vehicles", vehicles), ("aggressive", aggressive), ("vehicles_mix", vehicles_mix))
+               if v is not None}
         tc = merge(self.base_traffic, upd, "traffic")
-        check_capacity(self.nm, tc.vehicles)
+        for n in [tc.vehicles, *tc.vehicles_mix]:
+            check_capacity(self.nm, n)
         self.base_traffic = tc
         return True
 
@@ -296,7 +310,7 @@ class SumoBEVEnv(gym.Env):
             "ego_pose": s.pose.copy(), "step": getattr(self, "steps", 0), "time_s": getattr(self, "steps", 0) * self.dt,
             "decisions": getattr(self, "decisions", 0),
             "vehicles": len(self.other_ids), "episode_seed": self.episode_seed, "route_length": self.route.length,
-            "goal_progress": self.events.goal_s,
+            "goal_progress": self.events.goal_s, "episode_vehicles": getattr(self, "episode_vehicles", None),
             "episode_stats": dict(getattr(self, "episode_stats", {})),
         }
 

@@ -98,7 +98,20 @@ def test_curriculum_by_steps_raises_the_traffic(encoders, tmp_path):
     rows = _episodes(tmp_path / "run" / "episodes.csv")
     stages = [int(r["stage"]) for r in rows]
     assert stages == sorted(stages) and stages[-1] == 1 and stages[0] == 0
-    assert {int(r["vehicles"]) for r in rows if int(r["stage"]) == 1} == {10}
+    # the episode log says each episode's own traffic: only the episode that straddled the switch began with 0
+    later = [int(r["vehicles"]) for r in rows if int(r["stage"]) == 1][1:]
+    assert later and set(later) == {10}
+
+
+@pytest.mark.timeout(300)
+def test_mixed_density_stage_draws_each_episodes_traffic(encoders, tmp_path):
+    cfg = _tiny(encoders, total_steps=600, curriculum=[Stage(0, 100), Stage(5, 0, mix=[0, 5])], episode_length_s=3.0,
+                learning_starts=100)
+    train(cfg, tmp_path / "run")
+    rows = _episodes(tmp_path / "run" / "episodes.csv")
+    assert {int(r["vehicles"]) for r in rows if int(r["stage"]) == 0} == {0}
+    mixed = [int(r["vehicles"]) for r in rows if int(r["stage"]) == 1]
+    assert len(mixed) >= 8 and set(mixed) == {0, 5}  # both counts drawn, each logged per episode
 
 
 @pytest.mark.timeout(300)

@@ -17,6 +17,7 @@ import pytest
 import sumo_bev
 from conftest import ACCEL, BRAKE, COAST, RIGHT, S_COAST, ahead_of_ego, park_vehicle
 from sumo_bev.bridge import SimulationError
+from sumo_bev.config import ConfigError
 
 pytestmark = pytest.mark.usefixtures("one_simulation")
 
@@ -349,3 +350,22 @@ def test_async_vector_env_two_processes():
     finally:
         venv.close()
     venv.close()
+
+
+@pytest.mark.timeout(120)
+def test_vehicles_mix_draws_the_count_from_the_episode_seed(make_env):
+    env = make_env("intersection5", vehicles=0, traffic={"vehicles_mix": [0, 7]}, sim={"warmup_s": 2.0})
+    drawn = {}
+    for seed in range(12):
+        _, info = env.reset(seed=seed)
+        drawn[seed] = env.episode_vehicles
+        assert info["episode_vehicles"] == env.episode_vehicles
+    assert set(drawn.values()) == {0, 7}
+    assert all(env.reset(seed=s)[1]["episode_vehicles"] == v for s, v in list(drawn.items())[:4])  # deterministic
+    env.reset(seed=0, options={"vehicles": 3})
+    assert env.episode_vehicles == 3  # an explicit count wins
+    env.set_traffic(vehicles_mix=[])
+    env.reset(seed=1)
+    assert env.episode_vehicles == 0
+    with pytest.raises(ConfigError, match="vehicles_mix"):
+        make_env("intersection5", traffic={"vehicles_mix": [-1]})

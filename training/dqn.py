@@ -60,6 +60,10 @@ class Stage:
     """Background vehicles in this stage."""
     steps: int = 0
     """Agent steps of this stage ('steps' mode) / minimum steps ('success' mode); 0 on the last stage = until the end."""
+    mix: list[int] = field(default_factory=list)
+    """If not empty: each episode of this stage draws its vehicle count from this list (the episode seed
+    decides; ``traffic.vehicles_mix``), e.g. [10, 50, 100] as a last stage so that the agent keeps
+    seeing the free road; `vehicles` is then only the stage's label."""
 
 
 @dataclass
@@ -157,8 +161,9 @@ class DQNConfig:
         need(0 < self.reward_scale < 1e6 and self.reward_scale == self.reward_scale, "reward_scale", "must be a positive number")
         need(self.buffer_size >= self.batch_size > 0, "buffer_size", "must be >= batch_size > 0")
         need(0 <= self.eps_end <= self.eps_start <= 1 and 0 < self.eps_fraction <= 1, "eps_*", "need 0 <= eps_end <= eps_start <= 1")
-        need(len(self.curriculum) >= 1 and all(s.vehicles >= 0 and s.steps >= 0 for s in self.curriculum), "curriculum",
-             "needs stages with vehicles >= 0 and steps >= 0")
+        need(len(self.curriculum) >= 1 and all(s.vehicles >= 0 and s.steps >= 0 and all(v >= 0 for v in s.mix)
+                                               for s in self.curriculum), "curriculum",
+             "needs stages with vehicles >= 0, steps >= 0 and mix counts >= 0")
         need(self.curriculum_mode in ("steps", "success"), "curriculum_mode", "must be 'steps' or 'success'")
         need(self.n_step >= 1, "n_step", f"must be >= 1, got {self.n_step}")
         need(self.n_step == 1 or issubclass(METHODS[self.method].replay, ReplayBuffer), "n_step",
@@ -178,6 +183,11 @@ class Curriculum:
     @property
     def vehicles(self) -> int:
         return self.cfg.curriculum[self.stage].vehicles
+
+    def traffic(self) -> dict:
+        """set_traffic keywords of the current stage."""
+        st = self.cfg.curriculum[self.stage]
+        return {"vehicles": st.vehicles, "vehicles_mix": list(st.mix)}
 
     def update(self, step: int, successes: list[bool]) -> int | None:
         self.recent = (self.recent + list(successes))[-self.cfg.success_window:]
@@ -207,6 +217,14 @@ def env_kwargs(cfg: DQNConfig, vehicles: int) -> dict:
     if cfg.episode_length_s is not None:
         kw["sim"] = {**kw.get("sim", {}), "episode_length_s": cfg.episode_length_s}
     return dict(scenario=cfg.scenario, vehicles=vehicles, aggressive=cfg.aggressive, control=cfg.control, **kw)
+
+
+def episode_vehicles(info: dict, i: int, default: int) -> int:
+    """Background vehicle count of env i's episode that just ended (the stage's count if the env does not say)."""
+    v = info.get("episode_vehicles")
+    if v is None or v[i] is None:
+        return int(default)
+    return int(v[i])
 
 
 EPISODE_COLUMNS = ["step", "episode", "env", "reward", "length", "length_s", "success", "crash", "off_road", "timeout",
@@ -286,8 +304,8 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     ep_log = CSVLog(out / "episodes.csv", EPISODE_COLUMNS, step if ck is not None else None)
     tr_log = CSVLog(out / "train.csv", TRAIN_COLUMNS, step if ck is not None else None)
     tb = SummaryWriter(str(out / "tb"))
-    if curriculum.vehicles != cfg.curriculum[0].vehicles:
-        base_envs.call("set_traffic", vehicles=curriculum.vehicles)
+    if curriculum.stage != 0 or cfg.curriculum[0].mix:
+        base_envs.call("set_traffic", **curriculum.traffic())
     if instrument is not None:
         instrument(base_envs)
     times = {"act": 0.0, "env_and_encode": 0.0, "store": 0.0, "update": 0.0}
@@ -349,7 +367,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                        "crash": int(bool(ev.get("collision", np.zeros(n))[i])),
                        "off_road": int(bool(ev.get("off_road", np.zeros(n))[i])), "timeout": int(bool(trunc[i] and not term[i])),
                        "red_lights": int(stats.get("red_lights", np.zeros(n, int))[i]), "stage": curriculum.stage,
-                       "vehicles": curriculum.vehicles, "epsilon": round(eps, 4)}
+                       "vehicles": episode_vehicles(info, i, curriculum.vehicles), "epsilon": round(eps, 4)}
                 ep_log.write(row)
                 for k in ("reward", "length", "success", "crash", "red_lights"):
                     tb.add_scalar(f"episode/{k}", row[k], step)
@@ -358,7 +376,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                 ep_reward[i], ep_len[i] = 0.0, 0
             changed = curriculum.update(step, successes)
             if changed is not None:
-                base_envs.call("set_traffic", vehicles=changed)
+                base_envs.call("set_traffic", **curriculum.traffic())
                 tb.add_scalar("curriculum/vehicles", changed, step)
             prev_done = term | trunc
             obs = next_obs
