@@ -96,8 +96,9 @@ class SumoBEVEnv(gym.Env):
         self._sumo_drives = False
         self.signal_offsets: dict[str, float] = {}
         self.episode_seed: int | None = None
-        for n in [c.traffic.vehicles, *c.traffic.vehicles_mix]:
-            check_capacity(self.nm, n)
+        self.episode_vehicles: int | None = None
+        """Background vehicles the current episode keeps in the network (the target, not the count on the map)."""
+        self._check_capacity(c.traffic)
         self.base_traffic = c.traffic  # what reset() uses without options; see set_traffic()
 
     # ---- episode ----------------------------------------------------------------
@@ -121,7 +122,6 @@ class SumoBEVEnv(gym.Env):
             tc = merge(tc, {"vehicles": int(mix[np.random.default_rng([self.episode_seed, MIX_STREAM]).integers(len(mix))])},
                        "traffic")
         self.episode_vehicles = tc.vehicles
-        """Background vehicles this episode keeps in the network (the target, not the count on the map)."""
         rng = np.random.default_rng(self.episode_seed)
         spec = self.scenario.spec
         self.bridge.start(self.episode_seed)
@@ -180,10 +180,14 @@ class SumoBEVEnv(gym.Env):
         upd = {k: v for k, v in (("vehicles", vehicles), ("aggressive", aggressive), ("vehicles_mix", vehicles_mix))
                if v is not None}
         tc = merge(self.base_traffic, upd, "traffic")
-        for n in [tc.vehicles, *tc.vehicles_mix]:
-            check_capacity(self.nm, n)
+        self._check_capacity(tc)
         self.base_traffic = tc
         return True
+
+    def _check_capacity(self, tc) -> None:
+        """ConfigError if any vehicle count an episode may use (vehicles, vehicles_mix) does not fit the network."""
+        for n in [tc.vehicles, *tc.vehicles_mix]:
+            check_capacity(self.nm, n)
 
     def _observe(self):
         ids = self.bridge.vehicle_ids()
@@ -310,7 +314,7 @@ class SumoBEVEnv(gym.Env):
             "ego_pose": s.pose.copy(), "step": getattr(self, "steps", 0), "time_s": getattr(self, "steps", 0) * self.dt,
             "decisions": getattr(self, "decisions", 0),
             "vehicles": len(self.other_ids), "episode_seed": self.episode_seed, "route_length": self.route.length,
-            "goal_progress": self.events.goal_s, "episode_vehicles": getattr(self, "episode_vehicles", None),
+            "goal_progress": self.events.goal_s, "episode_vehicles": self.episode_vehicles,
             "episode_stats": dict(getattr(self, "episode_stats", {})),
         }
 
