@@ -116,6 +116,17 @@ def ahead_of_ego(env, metres: float):
     return env.ego.pose[:2] + metres * np.array([c, s])
 
 
+def stop_line_s(env):
+    """Route distance (m) of the stop line at the end of the ego's first route edge."""
+    nm = env.nm
+    for i, edge in enumerate(nm.stop_edge):
+        if edge == env.route_edges[0]:
+            d, s, _ = env.route.project(0.5 * (nm.stop_a[i] + nm.stop_b[i]))
+            if d < 4.0:
+                return s
+    raise AssertionError("no stop line on the route")
+
+
 def lane_point(env, lane_id: str, frac: float):
     """World point and yaw at fraction `frac` of a lane's length (internal lanes included)."""
     pl = Polyline(env.nm.lanes[lane_id].shape)

@@ -9,7 +9,7 @@ import pytest
 from sumo_bev.config import ConfigError, EnvConfig, RewardConfig, from_dict, merge
 from sumo_bev.env import REWARD_TERMS
 
-from conftest import S_ACCEL, ahead_of_ego, park_vehicle
+from conftest import S_ACCEL, ahead_of_ego, park_vehicle, stop_line_s
 
 pytestmark = pytest.mark.usefixtures("one_simulation")
 
@@ -163,16 +163,6 @@ def test_lateral_resolution_follows_control():
 # --------------------------------------------------------------------------------------
 
 
-def _stop_line_s(env):
-    nm = env.nm
-    for i, edge in enumerate(nm.stop_edge):
-        if edge == env.route_edges[0]:
-            d, s, _ = env.route.project(0.5 * (nm.stop_a[i] + nm.stop_b[i]))
-            if d < 4.0:
-                return s
-    raise AssertionError("no stop line on the route")
-
-
 @pytest.mark.parametrize("policy", ["rule", "always_accelerate"])
 def test_rule_driver_stops_at_a_red(make_env, policy):
     from evaluation.policies import load_policy
@@ -187,7 +177,7 @@ def test_rule_driver_stops_at_a_red(make_env, policy):
     pol.reset(4)
     if hasattr(pol, "attach"):
         pol.attach(env)
-    stop_s = _stop_line_s(env)
+    stop_s = stop_line_s(env)
     while True:
         obs, r, term, trunc, info = env.step(int(pol.act(obs)[0]))
         if term or trunc:

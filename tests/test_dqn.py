@@ -242,3 +242,43 @@ def test_plan_extent_state_is_mu_h_and_the_planning_heads_mean(encoders):
     np.testing.assert_allclose(s[:, :21], FrozenRepresentation(encoders / "rec_plan_pred" / "vae.pt")(bev), rtol=1e-5)
     with pytest.raises(ValueError, match="planning head"):
         FrozenRepresentation(encoders / "rec" / "vae.pt", use_hazard=False, use_plan=True)
+
+
+def test_affordance_state_is_the_plan_state_and_three_bev_distances(encoders):
+    from sumo_bev.config import BEVConfig
+    from training.affordances import BEVAffordances
+    from training.methods import get
+
+    path = encoders / "rec_plan_pred" / "vae.pt"
+    rep = get("ours_aff").representation.load(path, "cpu", "ours_aff", env={"bev": {"history_s": 1.5}})
+    assert rep.state_dim == 25 and rep.describe()["affordances"]["metres_per_pixel"] == 0.78125
+    bev = np.random.default_rng(1).integers(0, 255, (3, 11, 64, 64), dtype=np.uint8)
+    s = rep(bev)
+    np.testing.assert_allclose(s[:, :22], get("ours_plan").representation.load(path, "cpu", "ours_plan")(bev), rtol=1e-5)
+    a = BEVAffordances(BEVConfig(), 4.5)(torch.as_tensor(bev).float() / 255).numpy()
+    np.testing.assert_allclose(s[:, 22:], a, rtol=1e-6)
+    with pytest.raises(ValueError, match="bev"):
+        get("ours_aff").representation.load(path, "cpu", "ours_aff", env={"bev": {"height": -1}})
+
+
+def test_export_keeps_two_vaes_with_the_same_heads_apart(tmp_path):
+    from training.export import export_run
+
+    out = tmp_path / "models"
+    encs, runs = [], []
+    for seed in (0, 1):
+        enc = tmp_path / f"vae{seed}" / "rec_plan_pred" / "vae.pt"
+        write_untrained_checkpoint(enc, heads=("rec", "plan", "pred"), profile="cpu", channels=8, seed=seed)
+        run = tmp_path / "runs" / f"seed{seed}"
+        run.mkdir(parents=True)
+        torch.save({"q": {}, "method": "ours", "state_dim": 21, "n_actions": 3, "encoder": str(enc),
+                    "config": {"scenario": "intersection5"}}, run / "policy.pt")
+        encs.append(enc)
+        runs.append(run)
+    done = [export_run(r, out) for r in runs]
+    assert done[0]["vae"] != done[1]["vae"]
+    for d, enc in zip(done, encs):
+        ck = torch.load(d["policy"], weights_only=True)
+        assert Path(ck["encoder"]) == Path(d["vae"]) and Path(d["vae"]).read_bytes() == enc.read_bytes()
+    assert export_run(runs[1], out)["vae"] == done[1]["vae"]  # again: the same folder, no third copy
+    assert len(list((out / "vae").iterdir())) == 2

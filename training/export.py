@@ -5,7 +5,9 @@
 copies, per run directory, ``policy.pt`` (its encoder path rewritten to the exported VAE,
 relative to the folder that holds ``--out``), ``config.yaml``, ``summary.json`` and
 ``episodes.csv`` to ``OUT/<scenario>/<method>/<run name>/``, and the VAE it was trained with
-(``vae.pt``, ``config.yaml``, ``summary.json``) once to ``OUT/vae/<heads>/``.
+(``vae.pt``, ``config.yaml``, ``summary.json``) once to ``OUT/vae/<heads>/``, or to
+``OUT/vae/<heads>-<first 8 hex digits of its SHA-256>/`` when ``OUT/vae/<heads>/`` already holds
+another VAE with these heads (policies exported before keep theirs).
 ``evaluation.evaluate --policy models/intersection5/ours/seed0/policy.pt`` then works from a
 fresh clone: the relative encoder path is resolved above the policy file. Files are written
 atomically; running it again overwrites the same files.
@@ -13,6 +15,7 @@ atomically; running it again overwrites the same files.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import shutil
 import sys
@@ -45,7 +48,10 @@ def export_run(run: Path, out: Path) -> dict:
     if not enc.is_file():
         raise FileNotFoundError(f"{pol_path}: its encoder {meta['encoder']} is not there")
     vae_dir = out / "vae" / heads
-    if not (vae_dir / "vae.pt").is_file() or (vae_dir / "vae.pt").read_bytes() != enc.read_bytes():
+    data = enc.read_bytes()
+    if (vae_dir / "vae.pt").is_file() and (vae_dir / "vae.pt").read_bytes() != data:
+        vae_dir = out / "vae" / f"{heads}-{hashlib.sha256(data).hexdigest()[:8]}"
+    if not (vae_dir / "vae.pt").is_file():
         vae_dir.mkdir(parents=True, exist_ok=True)
         tmp = vae_dir / "vae.pt.tmp"
         shutil.copyfile(enc, tmp)

@@ -9,7 +9,8 @@
   VAE checkpoint, eval mode, no gradients; maps uint8 BEV batches to float32 states.
 * :class:`LatentObservation` (one env) and :class:`LatentVectorObservation` (vector env:
   all environments' observations are encoded in one batch) replace the BEV observation by
-  the state, ``(latent_dim + 1,)`` with the hazard, ``(latent_dim,)`` without (baselines).
+  the state, ``(latent_dim + 1,)`` with the hazard, ``(latent_dim,)`` without (baselines); the plan
+  extent g and the three BEV affordances (training/affordances.py) follow when they are on.
   The last BEV stays available as ``wrapper.last_bev`` for recording.
 """
 from __future__ import annotations
@@ -39,10 +40,12 @@ def hazard(route, pred, scale: float | None = None):
 
 
 class FrozenRepresentation:
-    """uint8 BEV (B, 11, H, W) -> float32 states (B, latent_dim [+1]) with a frozen VAE."""
+    """uint8 BEV (B, 11, H, W) -> float32 states (B, state_dim) with a frozen VAE: (mu[, h][, g][, affordances])."""
 
     def __init__(self, checkpoint, use_hazard: bool = True, device: str = "cpu", hazard_scale: float | None = None,
-                 use_plan: bool = False):
+                 use_plan: bool = False, affordances=None):
+        """affordances: a :class:`training.affordances.BEVAffordances` whose three distances are appended to
+        the state, or None."""
         from training.vae import load_vae
 
         path = Path(checkpoint)
@@ -59,6 +62,7 @@ class FrozenRepresentation:
         self.use_hazard = use_hazard
         self.plan_head = model.decoders["plan"] if use_plan else None
         self.use_plan = use_plan
+        self.affordances = affordances
         self.latent_dim = cfg.latent_dim
         self.input_shape = (c, h, w)
         self.hazard_scale = hazard_scale
@@ -69,7 +73,7 @@ class FrozenRepresentation:
 
     @property
     def state_dim(self) -> int:
-        return self.latent_dim + int(self.use_hazard) + int(self.use_plan)
+        return self.latent_dim + int(self.use_hazard) + int(self.use_plan) + (self.affordances.dim if self.affordances else 0)
 
     @property
     def state_shape(self) -> tuple[int]:
@@ -77,7 +81,8 @@ class FrozenRepresentation:
 
     def describe(self) -> dict:
         return {"encoder": self.checkpoint, "heads": list(self.heads), "use_hazard": self.use_hazard,
-                "use_plan": self.use_plan, "state_dim": self.state_dim}
+                "use_plan": self.use_plan, "affordances": self.affordances.geometry if self.affordances else None,
+                "state_dim": self.state_dim}
 
     def __call__(self, bev: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
@@ -103,6 +108,8 @@ class FrozenRepresentation:
             parts.append(hazard(x[:, ROUTE], pred, self.hazard_scale)[:, None])
         if self.use_plan:
             parts.append(plan_extent(torch.sigmoid(self.plan_head(mu).float())[:, 0])[:, None])
+        if self.affordances is not None:
+            parts.append(self.affordances(x))
         return torch.cat(parts, dim=1).cpu().numpy()
 
 

@@ -10,7 +10,8 @@ Representations:
 
 * :class:`FrozenVAE` (``ours`` and the ablations): the frozen multi-head VAE's mu, plus the
   hazard h when ``hazard`` (training/latent_env.py); the VAE with exactly ``heads`` is
-  ``{vae_dir}/{heads}/vae.pt`` unless ``encoder`` names one.
+  ``{vae_dir}/{heads}/vae.pt`` unless ``encoder`` names one; + the plan extent g when ``plan``, + three
+  distances read from the BEV (training/affordances.py) when ``affordances``.
 * :class:`Pixels` (``dqn_cnn_e2e``, ``sac_ae``, ``curl``): the uint8 BEV itself; the agent's
   own encoder learns from it (training/pixel_dqn.py: the TD loss; training/sac.py: discrete
   SAC's critic loss + an auto-encoder or a contrastive loss).
@@ -41,11 +42,13 @@ class FrozenVAE:
     heads: tuple[str, ...]
     hazard: bool
     plan: bool = False
+    affordances: bool = False
+    """Append the free / trail / stop distances read from the BEV (training/affordances.py)."""
     kind = "frozen_vae"
 
     def describe(self) -> str:
         return (f"frozen VAE ({', '.join(self.heads)}) mu" + (" + hazard h" if self.hazard else "")
-                + (" + plan extent g" if self.plan else ""))
+                + (" + plan extent g" if self.plan else "") + (" + BEV affordances" if self.affordances else ""))
 
     def encoder_path(self, cfg: DQNConfig) -> Path:
         return Path(cfg.encoder) if cfg.encoder else Path(cfg.vae_dir) / heads_name(self.heads) / "vae.pt"
@@ -61,13 +64,22 @@ class FrozenVAE:
     def build(self, cfg: DQNConfig, device, method: str, obs_space=None):
         """The representation for training: a FrozenRepresentation of the method's VAE."""
         self.check(cfg, method)
-        return self.load(self.encoder_path(cfg).resolve(), device, method, cfg.hazard_scale)
+        return self.load(self.encoder_path(cfg).resolve(), device, method, cfg.hazard_scale, cfg.env)
 
-    def load(self, path: Path, device, method: str, hazard_scale=None):
+    def load(self, path: Path, device, method: str, hazard_scale=None, env: dict | None = None):
+        """The representation from the VAE at ``path``; ``env``: the run's EnvConfig overrides (the BEV
+        geometry the affordances need)."""
         from .latent_env import FrozenRepresentation
 
+        aff = None
+        if self.affordances:
+            from sumo_bev.config import EnvConfig, merge
+
+            from .affordances import BEVAffordances
+            ec = merge(EnvConfig(), dict(env or {}), "env")
+            aff = BEVAffordances(ec.bev, ec.ego.length_m, device)
         rep = FrozenRepresentation(path, use_hazard=self.hazard, device=str(device), hazard_scale=hazard_scale,
-                                   use_plan=self.plan)
+                                   use_plan=self.plan, affordances=aff)
         if set(rep.heads) != set(self.heads):
             raise ValueError(f"{path}: method {method!r} needs a VAE with heads {list(self.heads)}, "
                              f"this one has {list(rep.heads)}")
@@ -137,8 +149,8 @@ class Method:
         return self.replay.nbytes_for(cfg.buffer_size, rep.state_shape, **n_step)
 
 
-def _vae(name, heads, hazard, summary, plan=False):
-    return Method(name, FrozenVAE(tuple(heads), hazard, plan), DQNAgent, ReplayBuffer, DQNConfig, summary)
+def _vae(name, heads, hazard, summary, plan=False, affordances=False):
+    return Method(name, FrozenVAE(tuple(heads), hazard, plan, affordances), DQNAgent, ReplayBuffer, DQNConfig, summary)
 
 
 METHODS: dict[str, Method] = {m.name: m for m in (
@@ -149,6 +161,8 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     _vae("dqn_rec_plan_pred", ("rec", "plan", "pred"), False, "VAE with all three heads, no hazard signal"),
     _vae("ours_plan", ("rec", "plan", "pred"), True, "ours + the plan extent g from the planning head (not in the paper)",
          plan=True),
+    _vae("ours_aff", ("rec", "plan", "pred"), True, "ours_plan + free / trail / stop distances read from the BEV "
+         "(training/affordances.py; not in the paper)", plan=True, affordances=True),
     Method("dqn_cnn_e2e", Pixels(), PixelDQNAgent, PixelReplay, DQNConfig,
            "DQN with a CNN encoder learned end to end from the BEV (no VAE)"),
     Method("sac_ae", Pixels(learned_by="critic loss + RAE reconstruction"), SACAEAgent, PixelReplay, SACConfig,
