@@ -73,8 +73,8 @@ class DQNConfig:
     scenario: str = "intersection5"
     """Scenario name or YAML path."""
     method: str = "ours"
-    """ours | dqn_rec | dqn_rec_plan | dqn_rec_pred | dqn_rec_plan_pred | ours_plan | ours_aff | dqn_cnn_e2e | sac_ae | curl
-    (training/methods.py)."""
+    """ours | dqn_rec | dqn_rec_plan | dqn_rec_pred | dqn_rec_plan_pred | ours_plan | ours_aff | dqn_rec_aff |
+    dqn_cnn_e2e | sac_ae | curl (training/methods.py)."""
     encoder: str = ""
     """VAE checkpoint of a frozen-VAE method; empty = {vae_dir}/{heads}/vae.pt for the method's heads
     (e.g. runs/vae/rec_plan_pred/vae.pt). Not used by dqn_cnn_e2e."""

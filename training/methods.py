@@ -163,6 +163,8 @@ METHODS: dict[str, Method] = {m.name: m for m in (
          plan=True),
     _vae("ours_aff", ("rec", "plan", "pred"), True, "ours_plan + free / trail / stop distances read from the BEV "
          "(training/affordances.py; not in the paper)", plan=True, affordances=True),
+    _vae("dqn_rec_aff", ("rec",), False, "dqn_rec + the same three BEV distances as ours_aff (the control for it; "
+         "not in the paper)", affordances=True),
     Method("dqn_cnn_e2e", Pixels(), PixelDQNAgent, PixelReplay, DQNConfig,
            "DQN with a CNN encoder learned end to end from the BEV (no VAE)"),
     Method("sac_ae", Pixels(learned_by="critic loss + RAE reconstruction"), SACAEAgent, PixelReplay, SACConfig,
