@@ -115,6 +115,24 @@ def test_mixed_density_stage_draws_each_episodes_traffic(encoders, tmp_path):
 
 
 @pytest.mark.timeout(300)
+def test_affordance_agent_trains_and_evaluation_loads_it(encoders, tmp_path):
+    import sumo_bev
+    from evaluation.policies import load_policy
+
+    cfg = _tiny(encoders, method="ours_aff", total_steps=300, learning_starts=100, episode_length_s=4.0)
+    train(cfg, tmp_path / "run")
+    pol = load_policy(tmp_path / "run" / "policy.pt", control="speed")
+    assert pol.rep.state_dim == 25 and pol.rep.describe()["affordances"]["ego_length_m"] == 4.5
+    env = sumo_bev.make("intersection5", vehicles=0, control="speed", **ENV)
+    try:
+        obs, _ = env.reset(seed=3)
+        a = pol.act(np.stack([obs, obs]))
+        assert a.shape == (2,) and a[0] == a[1] and 0 <= a[0] < 3
+    finally:
+        env.close()
+
+
+@pytest.mark.timeout(300)
 def test_killed_run_resumes_from_its_checkpoint(encoders, tmp_path):
     out = tmp_path / "run"
     cfg = _tiny(encoders, total_steps=900, checkpoint_every=300, episode_length_s=6.0, learning_starts=100)
