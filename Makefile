@@ -60,7 +60,7 @@ nets:
 test: $(STAMP)
 	$(PY) -m pytest -q tests --durations=15
 
-SHIPPED = models/intersection5/ours/seed0/policy.pt
+SHIPPED = models/intersection5/ours_aff/seed0/policy.pt
 
 demo: $(STAMP)
 	$(PY) -m sumo_bev.demo --scenario $(SCENARIO) --vehicles $(VEHICLES) --out runs/demo
