@@ -47,9 +47,7 @@ class BEVAffordances:
         left = bev.side_m - (cols[None, :] + 0.5) * m
         front = ego_length_m / 2.0
         d = torch.sqrt((fwd - front).clamp(min=0.0) ** 2 + left ** 2)
-        self.ahead = (fwd >= front).to(device)
-        """(H, W) bool: pixels in front of the ego's front bumper."""
-        self.distance = torch.where(self.ahead, d, torch.full_like(d, math.inf)).to(device)
+        self.distance = torch.where(fwd >= front, d, torch.full_like(d, math.inf)).to(device)
         """(H, W) metres from the front bumper's centre; inf behind it."""
         self.scales = torch.tensor([SCALES_M[n] for n in NAMES], device=device)
         self.geometry = {"height": bev.height, "width": bev.width, "ahead_m": bev.ahead_m, "side_m": bev.side_m,
