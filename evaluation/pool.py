@@ -34,6 +34,15 @@ def _serve(conn, parent_pid: int, init, init_args, run):
             conn.send(("done", res))
 
 
+def _send(conn, obj) -> bool:
+    """Send `obj`; False when the worker's end of the pipe is gone (the process died)."""
+    try:
+        conn.send(obj)
+    except OSError:                  # BrokenPipeError, ConnectionResetError, a closed handle
+        return False
+    return True
+
+
 def run_units(tasks: list, workers: int, run, init, init_args: tuple, describe, on_result, on_episode=None) -> None:
     """Run every task in up to `workers` processes; ``on_result(result)`` in the parent as each finishes.
 
@@ -53,9 +62,11 @@ def run_units(tasks: list, workers: int, run, init, init_args: tuple, describe, 
             child.close()
             procs.append(p)
             conns.append(parent)
+        broken = set()                        # workers whose pipe closed when sent a task
         for i in range(len(procs)):
             busy[i] = [todo.pop(), 0]
-            conns[i].send(busy[i][0])
+            if not _send(conns[i], busy[i][0]):
+                broken.add(i)
         while busy:
             wait([conns[i] for i in busy] + [procs[i].sentinel for i in busy])
             for i in list(busy):
@@ -75,8 +86,9 @@ def run_units(tasks: list, workers: int, run, init, init_args: tuple, describe, 
                         on_result(value)
                         if todo:
                             busy[i] = [todo.pop(), 0]
-                            conns[i].send(busy[i][0])
-                if i in busy and not procs[i].is_alive():
+                            if not _send(conns[i], busy[i][0]):
+                                broken.add(i)    # it died after its last result: named below
+                if i in busy and (i in broken or not procs[i].is_alive()):
                     p = procs[i]
                     p.join(STOP_JOIN_S)
                     task, k = busy[i]
@@ -85,10 +97,7 @@ def run_units(tasks: list, workers: int, run, init, init_args: tuple, describe, 
     finally:
         idle = [i for i in range(len(procs)) if i not in busy]
         for i in idle:                          # let idle workers finish on their own, then stop the rest
-            try:
-                conns[i].send(None)
-            except OSError:
-                pass
+            _send(conns[i], None)
         for i in idle:
             procs[i].join(STOP_JOIN_S)
         stop_processes(procs)
