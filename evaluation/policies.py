@@ -257,7 +257,8 @@ def _frozen_vae(method: str, spec, meta: dict, path: Path, encoder, device):
         raise FileNotFoundError(f"{path}: encoder checkpoint of method {method!r} not found: {enc} "
                                 f"(pass its location with --encoder)")
     try:
-        rep = spec.load(enc, device, method, meta["config"].get("hazard_scale"), meta["config"].get("env"))
+        rep = spec.load(enc, device, method, meta["config"].get("hazard_scale"), meta["config"].get("env"),
+                        meta["config"].get("affordances"))
     except ValueError as e:
         raise ValueError(f"{path}: cannot use its encoder: {e}") from None
     if rep.state_dim != meta["state_dim"]:

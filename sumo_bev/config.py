@@ -226,6 +226,11 @@ class BEVConfig:
     def metres_per_pixel(self) -> float:
         return (self.ahead_m + self.behind_m) / self.height
 
+    def history_ages(self, step_length: float) -> list[int]:
+        """Simulation steps back of each drawn history frame, oldest first (``[15, 12, 9, 6, 3]`` by default)."""
+        steps = int(round(self.history_s / step_length))
+        return list(range(steps, 0, -self.history_stride)) if steps else []
+
     def validate(self, where=""):
         need(self.height >= 8 and self.width >= 8, where, "height/width", "must be >= 8 pixels")
         need(self.ahead_m > 0 and self.behind_m >= 0 and self.side_m > 0, where, "ahead_m/behind_m/side_m", "extents must be positive")

@@ -137,7 +137,7 @@ class EpisodeRunner:
         self.renderer = BEVRenderer(cfg.bev, self.nm)
         self.dt = self.env_cfg.sim.step_length
         self.hist_steps = int(round(cfg.bev.history_s / self.dt))
-        self.ages = list(range(self.hist_steps, 0, -cfg.bev.history_stride)) if self.hist_steps else []
+        self.ages = cfg.bev.history_ages(self.dt)
         self.future_steps = int(round(cfg.future_s / self.dt))
 
     def record(self, seed: int) -> Recording:

@@ -88,7 +88,7 @@ class SumoBEVEnv(gym.Env):
         self.max_decisions = -(-self.max_steps // self.action_repeat)
         """Episode limit in env steps (decisions)."""
         self.history_steps = int(round(c.bev.history_s / self.dt))
-        self._ages = list(range(self.history_steps, 0, -c.bev.history_stride)) if self.history_steps else []
+        self._ages = c.bev.history_ages(self.dt)
         self._active = False
         self._ended = False
         self._closed = False

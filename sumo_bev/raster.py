@@ -223,17 +223,17 @@ class BEVRenderer:
         L, Wd = float(ego_size[0]), float(ego_size[1])
         hist_img, eh_img = out[INDEX["vehicles_history"]], out[INDEX["ego_history"]]
         n_hist, K = len(others_history), len(ego_history)
-        groups = [(hist_img, _fade(k, n_hist), past) for k, past in enumerate(others_history)]
+        groups = [(hist_img, history_level(k, n_hist), past) for k, past in enumerate(others_history)]
         groups.append((out[INDEX["vehicles"]], 255, others))
         if K and isinstance(ego_history[0], Boxes):  # already boxes (their corners cached across frames)
-            groups += [(eh_img, _fade(k, K), b) for k, b in enumerate(ego_history)]
+            groups += [(eh_img, history_level(k, K), b) for k, b in enumerate(ego_history)]
         elif K:
             eh = Boxes(np.asarray(ego_history, dtype=np.float64).reshape(-1, 3), np.full(K, L), np.full(K, Wd))
             corners = eh.shrunk_corners(self.mpp)
             for k in range(K):
                 b = Boxes(eh.poses[k:k + 1], eh.length[k:k + 1], eh.width[k:k + 1])
                 b.__dict__["_corners"] = {self.mpp: corners[k:k + 1]}
-                groups.append((eh_img, _fade(k, K), b))
+                groups.append((eh_img, history_level(k, K), b))
         self._box_groups(A, groups, xy)
         key = (L, Wd)
         if key not in self._ego_cache:
@@ -285,7 +285,7 @@ class BEVRenderer:
         return img
 
 
-def _fade(k: int, n: int) -> int:
+def history_level(k: int, n: int) -> int:
     """Intensity of history frame k of n (oldest first): HISTORY_FADE_MIN for the oldest up to 255 for the newest."""
     if n <= 1:
         return 255

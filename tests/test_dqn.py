@@ -122,7 +122,8 @@ def test_affordance_agent_trains_and_evaluation_loads_it(encoders, tmp_path):
     cfg = _tiny(encoders, method="ours_aff", total_steps=300, learning_starts=100, episode_length_s=4.0)
     train(cfg, tmp_path / "run")
     pol = load_policy(tmp_path / "run" / "policy.pt", control="speed")
-    assert pol.rep.state_dim == 25 and pol.rep.describe()["affordances"]["ego_length_m"] == 4.5
+    aff = pol.rep.describe()["affordances"]
+    assert pol.rep.state_dim == 26 and aff["ego_length_m"] == 4.5 and aff["names"] == ["free", "trail", "stop", "speed"]
     env = sumo_bev.make("intersection5", vehicles=0, control="speed", **ENV)
     try:
         obs, _ = env.reset(seed=3)
@@ -262,9 +263,9 @@ def test_plan_extent_state_is_mu_h_and_the_planning_heads_mean(encoders):
         FrozenRepresentation(encoders / "rec" / "vae.pt", use_hazard=False, use_plan=True)
 
 
-def test_affordance_state_is_the_plan_state_and_three_bev_distances(encoders):
+def test_affordance_state_is_the_plan_state_and_the_bev_readings(encoders):
     from sumo_bev.config import BEVConfig
-    from training.affordances import BEVAffordances
+    from training.affordances import DISTANCES, NAMES, BEVAffordances
     from training.methods import get
 
     path = encoders / "rec_plan_pred" / "vae.pt"
@@ -273,8 +274,14 @@ def test_affordance_state_is_the_plan_state_and_three_bev_distances(encoders):
     bev = np.random.default_rng(1).integers(0, 255, (3, 11, 64, 64), dtype=np.uint8)
     s = rep(bev)
     np.testing.assert_allclose(s[:, :22], get("ours_plan").representation.load(path, "cpu", "ours_plan")(bev), rtol=1e-5)
-    a = BEVAffordances(BEVConfig(), 4.5)(torch.as_tensor(bev).float() / 255).numpy()
-    np.testing.assert_allclose(s[:, 22:], a, rtol=1e-6)
+    x = torch.as_tensor(bev).float() / 255
+    a = BEVAffordances(BEVConfig(), 4.5, names=DISTANCES)(x).numpy()
+    np.testing.assert_allclose(s[:, 22:], a, rtol=1e-6)     # no names: the set policies were saved with before
+    rep4 = get("ours_aff").representation.load(path, "cpu", "ours_aff", affordances=NAMES)
+    s4 = rep4(bev)
+    assert rep4.state_dim == 26
+    np.testing.assert_allclose(s4[:, :25], s, rtol=1e-6)
+    np.testing.assert_allclose(s4[:, 25], BEVAffordances(BEVConfig(), 4.5).speed(x).numpy() / 10.0, rtol=1e-6)
     with pytest.raises(ValueError, match="bev"):
         get("ours_aff").representation.load(path, "cpu", "ours_aff", env={"bev": {"height": -1}})
 

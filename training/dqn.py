@@ -85,6 +85,10 @@ class DQNConfig:
     """Share of aggressive background drivers."""
     hazard_scale: float | None = None
     """Hazard scale; None = 1/(H*W) (per-pixel mean of eq. 9), 1.0 = the paper's raw sum."""
+    affordances: list[str] = field(default_factory=lambda: ["free", "trail", "stop", "speed"])
+    """The BEV readings a method with affordances (ours_aff, dqn_rec_aff) appends, in this order
+    (training/affordances.py): free / trail / stop distances and the ego's speed. A policy saved
+    without this field used ["free", "trail", "stop"]."""
     total_steps: int = 100_000
     """Agent steps = decisions (env steps summed over the vector envs); at decision_s 0.5 s, 100 k is 50 k simulated seconds."""
     num_envs: int = 2
@@ -169,6 +173,10 @@ class DQNConfig:
         need(self.n_step == 1 or issubclass(METHODS[self.method].replay, ReplayBuffer), "n_step",
              f"n-step returns need a state replay; method {self.method!r} uses {METHODS[self.method].replay.__name__}")
         need(self.target_update >= 1 and self.train_every >= 1, "target_update/train_every", "must be >= 1")
+        from .affordances import NAMES
+        need(len(self.affordances) >= 1 and set(self.affordances) <= set(NAMES)
+             and len(set(self.affordances)) == len(self.affordances), "affordances",
+             f"needs distinct names from {list(NAMES)}, got {self.affordances}")
 
 
 class Curriculum:

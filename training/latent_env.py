@@ -10,7 +10,7 @@
 * :class:`LatentObservation` (one env) and :class:`LatentVectorObservation` (vector env:
   all environments' observations are encoded in one batch) replace the BEV observation by
   the state, ``(latent_dim + 1,)`` with the hazard, ``(latent_dim,)`` without (baselines); the plan
-  extent g and the three BEV affordances (training/affordances.py) follow when they are on.
+  extent g and the BEV affordances (training/affordances.py) follow when they are on.
   The last BEV stays available as ``wrapper.last_bev`` for recording.
 """
 from __future__ import annotations
@@ -44,7 +44,7 @@ class FrozenRepresentation:
 
     def __init__(self, checkpoint, use_hazard: bool = True, device: str = "cpu", hazard_scale: float | None = None,
                  use_plan: bool = False, affordances=None):
-        """affordances: a :class:`training.affordances.BEVAffordances` whose three distances are appended to
+        """affordances: a :class:`training.affordances.BEVAffordances` whose readings are appended to
         the state, or None."""
         from training.vae import load_vae
 

@@ -10,8 +10,9 @@ Representations:
 
 * :class:`FrozenVAE` (``ours`` and the ablations): the frozen multi-head VAE's mu, plus the
   hazard h when ``hazard`` (training/latent_env.py); the VAE with exactly ``heads`` is
-  ``{vae_dir}/{heads}/vae.pt`` unless ``encoder`` names one; + the plan extent g when ``plan``, + three
-  distances read from the BEV (training/affordances.py) when ``affordances``.
+  ``{vae_dir}/{heads}/vae.pt`` unless ``encoder`` names one; + the plan extent g when ``plan``, + the
+  readings of the BEV named by ``DQNConfig.affordances`` (training/affordances.py: free / trail / stop
+  distances, ego speed) when ``affordances``.
 * :class:`Pixels` (``dqn_cnn_e2e``, ``sac_ae``, ``curl``): the uint8 BEV itself; the agent's
   own encoder learns from it (training/pixel_dqn.py: the TD loss; training/sac.py: discrete
   SAC's critic loss + an auto-encoder or a contrastive loss).
@@ -43,7 +44,7 @@ class FrozenVAE:
     hazard: bool
     plan: bool = False
     affordances: bool = False
-    """Append the free / trail / stop distances read from the BEV (training/affordances.py)."""
+    """Append the readings of the BEV named by ``DQNConfig.affordances`` (training/affordances.py)."""
     kind = "frozen_vae"
 
     def describe(self) -> str:
@@ -64,20 +65,22 @@ class FrozenVAE:
     def build(self, cfg: DQNConfig, device, method: str, obs_space=None):
         """The representation for training: a FrozenRepresentation of the method's VAE."""
         self.check(cfg, method)
-        return self.load(self.encoder_path(cfg).resolve(), device, method, cfg.hazard_scale, cfg.env)
+        return self.load(self.encoder_path(cfg).resolve(), device, method, cfg.hazard_scale, cfg.env, cfg.affordances)
 
-    def load(self, path: Path, device, method: str, hazard_scale=None, env: dict | None = None):
+    def load(self, path: Path, device, method: str, hazard_scale=None, env: dict | None = None, affordances=None):
         """The representation from the VAE at ``path``; ``env``: the run's EnvConfig overrides (the BEV
-        geometry the affordances need)."""
+        geometry the affordances need); ``affordances``: their names (None = the set of policies saved
+        before it was configurable)."""
         from .latent_env import FrozenRepresentation
 
         aff = None
         if self.affordances:
             from sumo_bev.config import EnvConfig, merge
 
-            from .affordances import BEVAffordances
+            from .affordances import LEGACY, BEVAffordances
             ec = merge(EnvConfig(), dict(env or {}), "env")
-            aff = BEVAffordances(ec.bev, ec.ego.length_m, device)
+            aff = BEVAffordances(ec.bev, ec.ego.length_m, device, names=tuple(affordances or LEGACY),
+                                 step_length=ec.sim.step_length)
         rep = FrozenRepresentation(path, use_hazard=self.hazard, device=str(device), hazard_scale=hazard_scale,
                                    use_plan=self.plan, affordances=aff)
         if set(rep.heads) != set(self.heads):
@@ -161,9 +164,9 @@ METHODS: dict[str, Method] = {m.name: m for m in (
     _vae("dqn_rec_plan_pred", ("rec", "plan", "pred"), False, "VAE with all three heads, no hazard signal"),
     _vae("ours_plan", ("rec", "plan", "pred"), True, "ours + the plan extent g from the planning head (not in the paper)",
          plan=True),
-    _vae("ours_aff", ("rec", "plan", "pred"), True, "ours_plan + free / trail / stop distances read from the BEV "
-         "(training/affordances.py; not in the paper)", plan=True, affordances=True),
-    _vae("dqn_rec_aff", ("rec",), False, "dqn_rec + the same three BEV distances as ours_aff (the control for it; "
+    _vae("ours_aff", ("rec", "plan", "pred"), True, "ours_plan + free / trail / stop distances and the ego's "
+         "speed read from the BEV (training/affordances.py; not in the paper)", plan=True, affordances=True),
+    _vae("dqn_rec_aff", ("rec",), False, "dqn_rec + the same BEV readings as ours_aff (the control for it; "
          "not in the paper)", affordances=True),
     Method("dqn_cnn_e2e", Pixels(), PixelDQNAgent, PixelReplay, DQNConfig,
            "DQN with a CNN encoder learned end to end from the BEV (no VAE)"),
