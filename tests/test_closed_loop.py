@@ -283,7 +283,8 @@ def test_shipped_models_load_and_act(monkeypatch, tmp_path):
             pol = load_policy(p, control="speed")
             a = pol.act(np.stack([obs, obs]))
             assert a.shape == (2,) and a.dtype == np.int64 and 0 <= a.min() and a.max() < 3 and a[0] == a[1]
-            assert pol.rep.state_dim == {"ours": 21, "dqn_rec": 20, "ours_aff": 25}[pol.method]
+            readings = len((pol.meta["config"] or {}).get("affordances") or ("free", "trail", "stop"))
+            assert pol.rep.state_dim == {"ours": 21, "dqn_rec": 20, "ours_aff": 22 + readings}[pol.method]
             obs, *_ = env.step(int(a[0]))
     finally:
         if env is not None:
