@@ -5,6 +5,11 @@ vae_dir: runs/vae
 control: speed
 aggressive: 0.5
 hazard_scale: null
+affordances:
+- free
+- trail
+- stop
+- speed
 total_steps: 90000
 num_envs: 1
 seed: 1
