@@ -52,15 +52,22 @@ SPEED_SCALE = 10.0
 _C = channels.INDEX
 
 
+def names_problem(names) -> str | None:
+    """Why ``names`` is not a valid affordance set (empty, unknown or repeated names), or None."""
+    if not names or not set(names) <= set(NAMES) or len(set(names)) != len(names):
+        return f"needs distinct names from {list(NAMES)}, got {list(names)}"
+    return None
+
+
 class BEVAffordances:
     """(B, 11, H, W) float BEV in [0, 1] -> (B, len(names)) affordances: exp(-d / scale) of the distances
     (free, trail, stop) and speed / 10 m/s, in the order of ``names``."""
 
     def __init__(self, bev: BEVConfig, ego_length_m: float, device="cpu", names=NAMES, step_length: float = 0.1):
         """step_length: the simulation step (s), which with ``bev.history_stride`` dates the history frames."""
-        unknown = [n for n in names if n not in NAMES]
-        if unknown or not names or len(set(names)) != len(names):
-            raise ValueError(f"affordances: {list(names)} must be distinct names from {list(NAMES)}")
+        problem = names_problem(names)
+        if problem:
+            raise ValueError(f"affordances: {problem}")
         self.names = tuple(names)
         m = bev.metres_per_pixel
         rows = torch.arange(bev.height, dtype=torch.float32)
@@ -71,8 +78,8 @@ class BEVAffordances:
         d = torch.sqrt((fwd - front).clamp(min=0.0) ** 2 + left ** 2)
         self.distance = torch.where(fwd >= front, d, torch.full_like(d, math.inf)).to(device)
         """(H, W) metres from the front bumper's centre; inf behind it."""
-        self.forward = fwd.expand(bev.height, bev.width).contiguous().to(device)
-        """(H, W) forward coordinate of each pixel centre, metres (ego frame)."""
+        self.forward = fwd.to(device)
+        """(H, 1) forward coordinate of each pixel row's centre, metres (ego frame)."""
         self.bottom_m = float(fwd[-1, 0])
         ages = bev.history_ages(step_length)
         self.frames = [(history_level(k, len(ages)), a * step_length) for k, a in enumerate(ages)]
@@ -110,6 +117,9 @@ class BEVAffordances:
     def speed(self, x: torch.Tensor) -> torch.Tensor:
         """The ego's mean speed over its drawn history (B,), m/s; 0 without history."""
         self._check(x)
+        v = torch.zeros(x.shape[0], device=x.device)
+        if not self.frames:
+            return v
         inf = torch.tensor(math.inf, device=x.device)
 
         def rearmost(mask):      # (B,) smallest forward coordinate of a set pixel, inf when none
@@ -117,9 +127,6 @@ class BEVAffordances:
 
         now = rearmost(x[:, _C["ego"]] > 0.5)
         hist = (x[:, _C["ego_history"]] * 255.0).round()
-        v = torch.zeros(x.shape[0], device=x.device)
-        if not self.frames:
-            return v
         oldest = rearmost(hist > 0)                        # the oldest box's rear edge, whatever overdrew it
         found = torch.isfinite(oldest) & (oldest > self.bottom_m)
         v = torch.where(found, (now - oldest).clamp(min=0.0) / self.frames[0][1], v)

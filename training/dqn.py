@@ -173,10 +173,9 @@ class DQNConfig:
         need(self.n_step == 1 or issubclass(METHODS[self.method].replay, ReplayBuffer), "n_step",
              f"n-step returns need a state replay; method {self.method!r} uses {METHODS[self.method].replay.__name__}")
         need(self.target_update >= 1 and self.train_every >= 1, "target_update/train_every", "must be >= 1")
-        from .affordances import NAMES
-        need(len(self.affordances) >= 1 and set(self.affordances) <= set(NAMES)
-             and len(set(self.affordances)) == len(self.affordances), "affordances",
-             f"needs distinct names from {list(NAMES)}, got {self.affordances}")
+        from .affordances import names_problem
+        problem = names_problem(self.affordances)
+        need(problem is None, "affordances", problem)
 
 
 class Curriculum:
