@@ -71,7 +71,9 @@ def _greedy_return(policy_q: DQNAgent, rep: FrozenRepresentation, episodes: int,
 
 @pytest.mark.timeout(300)
 def test_short_training_beats_random_on_an_empty_road(encoders, tmp_path):
-    cfg = _tiny(encoders)
+    # trained at the decision interval it is judged at (the default 0.5 s of _greedy_return's env): trained at
+    # 0.1 s the greedy agent beat random in only 2 of 4 training seeds, at 0.5 s in 4 of 4 by 70 points
+    cfg = _tiny(encoders, env={**ENV, "decision_s": 0.5})
     summary = train(cfg, tmp_path / "run")
     assert summary["steps"] >= cfg.total_steps
     for f in ("policy.pt", "checkpoint.pt", "episodes.csv", "train.csv", "config.yaml", "summary.json"):

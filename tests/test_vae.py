@@ -15,7 +15,7 @@ import torch
 from sumo_bev import channels as ch
 from sumo_bev.config import ConfigError
 from training.data import (BEVDataset, DatasetError, MemoryLoader, StreamLoader, keys_for_heads, split_episodes)
-from training.models import ALLOWED_HEADS, MultiHeadVAE, vae_loss
+from training.models import ALLOWED_HEADS, MultiHeadVAE, for_inference, vae_loss
 from training.synthetic import write_synthetic_dataset
 from training.vae import bench, encode, load_encoder, main, make_config, train
 
@@ -241,3 +241,33 @@ def test_cli_run_and_bench(dataset, tmp_path):
     b = bench(dataset, steps=4, block=2, config=tiny(dataset), encoder_reps=3)
     for k in ("train_img_per_s_loader", "train_img_per_s_memory", "loader_over_compute", "encoder_ms_b1", "encoder_ms_b16"):
         assert b[k] > 0, k
+
+
+def test_for_inference_folds_every_batchnorm_and_keeps_the_outputs():
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    model = MultiHeadVAE(heads=("rec", "pred"), channels=8, latent_dim=6)
+    model.train()
+    for m in model.modules():          # non-trivial BN statistics and affine parameters
+        if isinstance(m, torch.nn.BatchNorm2d):
+            torch.nn.init.uniform_(m.weight, 0.5, 1.5)
+            torch.nn.init.uniform_(m.bias, -0.2, 0.2)
+    with torch.no_grad():
+        for _ in range(3):
+            model(torch.rand(8, 11, 64, 64))
+    model.eval()
+    x = torch.rand(4, 11, 64, 64)
+    enc, dec = for_inference(model.encoder), for_inference(model.decoders["pred"])
+    for fast in (enc, dec):
+        assert not any(p.requires_grad for p in fast.parameters())
+    # the ones left are the decoder's BN after its fully connected layer (no convolution to fold into)
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in enc.modules()) == 0
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in dec.modules()) == 1
+    with torch.no_grad():
+        mu, logvar = model.encoder(x)
+        mu_f, logvar_f = enc(x.contiguous(memory_format=torch.channels_last))
+        torch.testing.assert_close(mu_f, mu, atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(logvar_f, logvar, atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(dec(mu), model.decoders["pred"](mu), atol=1e-4, rtol=1e-4)
+    assert all(p.requires_grad for p in model.parameters())   # the original is untouched
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.encoder.modules())

@@ -46,6 +46,7 @@ class FrozenRepresentation:
                  use_plan: bool = False, affordances=None):
         """affordances: a :class:`training.affordances.BEVAffordances` whose readings are appended to
         the state, or None."""
+        from training.models import for_inference
         from training.vae import load_vae
 
         path = Path(checkpoint)
@@ -57,10 +58,10 @@ class FrozenRepresentation:
         if use_plan and "plan" not in heads:
             raise ValueError(f"{path}: the plan extent needs a planning head, but this VAE has heads {list(heads)}")
         c, h, w = ck["input_shape"]
-        self.encoder = model.encoder
-        self.pred_head = model.decoders["pred"] if use_hazard else None
+        self.encoder = for_inference(model.encoder)   # BN folded, channels-last: same numbers, less time
+        self.pred_head = for_inference(model.decoders["pred"]) if use_hazard else None
         self.use_hazard = use_hazard
-        self.plan_head = model.decoders["plan"] if use_plan else None
+        self.plan_head = for_inference(model.decoders["plan"]) if use_plan else None
         self.use_plan = use_plan
         self.affordances = affordances
         self.latent_dim = cfg.latent_dim
@@ -101,7 +102,7 @@ class FrozenRepresentation:
             raise ValueError(f"observation shape {tuple(x.shape[1:])} does not match the encoder's input {self.input_shape} "
                              f"({self.checkpoint})")
         x = x.to(self.device).float().mul_(1.0 / 255.0)
-        mu, _ = self.encoder(x)
+        mu, _ = self.encoder(x.contiguous(memory_format=torch.channels_last))
         parts = [mu.float()]
         if self.use_hazard:
             pred = torch.sigmoid(self.pred_head(mu).float())[:, 0]

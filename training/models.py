@@ -40,9 +40,12 @@ plan / pred masks in the optimised total (the returned terms stay the plain NLL)
 """
 from __future__ import annotations
 
+import copy
+
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 HEADS = ("rec", "plan", "pred")
 HEAD_CHANNELS = {"rec": 3, "plan": 1, "pred": 1}
@@ -215,6 +218,26 @@ class MultiHeadVAE(nn.Module):
         for h, dec in self.decoders.items():
             out[h] = dec(z)
         return out
+
+
+def for_inference(module: nn.Module) -> nn.Module:
+    """A frozen copy of an Encoder / Decoder for fast inference: eval mode, every BatchNorm2d that
+    follows a Conv2d folded into the convolution's weights and bias, parameters in channels-last
+    memory order. Same outputs to float rounding (~1e-5 on logits); 25-30 % less time per image
+    on one CPU thread at 64x64 (``make bench``, section ``vae``). Not for training."""
+    m = copy.deepcopy(module).eval()
+    for sub in list(m.modules()):
+        if isinstance(sub, (BasicBlock, UpBlock)):
+            for c, b in (("conv1", "bn1"), ("conv2", "bn2")):
+                setattr(sub, c, fuse_conv_bn_eval(getattr(sub, c), getattr(sub, b)))
+                setattr(sub, b, nn.Identity())
+        elif isinstance(sub, nn.Sequential):
+            for i in range(len(sub) - 1):
+                if isinstance(sub[i], nn.Conv2d) and isinstance(sub[i + 1], nn.BatchNorm2d):
+                    sub[i], sub[i + 1] = fuse_conv_bn_eval(sub[i], sub[i + 1]), nn.Identity()
+    for p in m.parameters():
+        p.requires_grad_(False)
+    return m.to(memory_format=torch.channels_last)
 
 
 def kl_per_dim(mu, logvar):

@@ -45,7 +45,7 @@ from sumo_bev.config import ConfigError, checker, from_dict, load_yaml, merge, p
 from .data import (BEVDataset, DatasetError, evenly_spaced, keys_for_heads, make_loader, split_episodes,
                    to_tensors)
 from .device import resolve_device
-from .models import Encoder, MultiHeadVAE, check_heads, count_parameters, vae_loss
+from .models import Encoder, MultiHeadVAE, check_heads, count_parameters, for_inference, vae_loss
 
 CKPT_FORMAT = "sumo-bev-vae/1"
 
@@ -786,7 +786,9 @@ def bench(data_dir=None, steps: int = 60, profile: str = "cpu", block: int = 10,
     train_img_per_s_memory: the same steps on one batch already on the device as float tensors
     (blocks of the two are interleaved, so machine load hits both alike); loader_over_compute:
     median of the per-pair ratios; encoder_ms_b1 / _b16: frozen encoder forward (eval, no grad,
-    fp32 input from uint8) at batch 1 and 16. ``data_dir`` None: a temporary synthetic dataset.
+    fp32 input from uint8) at batch 1 and 16; inference_encoder_ms_*: the same encoder as
+    :func:`training.models.for_inference` makes it (what the DQN's frozen representation runs),
+    timed interleaved with it; eager_over_inference_*: median of the per-pair ratios. ``data_dir`` None: a temporary synthetic dataset.
     """
     cfg = config or make_config(profile, device=device, progress=False)
     tmp = None
@@ -848,20 +850,25 @@ def bench(data_dir=None, steps: int = 60, profile: str = "cpu", block: int = 10,
         enc = Encoder(len(ch.CHANNELS), cfg.latent_dim, cfg.channels, ds.height, ds.width).to(dev)
         enc.load_state_dict({k: v.contiguous() for k, v in run.model.encoder.state_dict().items()})
         enc.eval().requires_grad_(False)
-        ms = {}
+        fast = for_inference(enc)   # what FrozenRepresentation runs: BN folded, channels-last
+        ms, ms_fast, speedup = {}, {}, {}
         with torch.no_grad():
             for b in (1, 16):
                 xb = torch.from_numpy(np.ascontiguousarray(first["bev"][:b]))
                 for _ in range(5):
                     enc(xb.to(dev).float().mul_(1 / 255))
-                times = []
-                for _ in range(encoder_reps):
-                    sync()
-                    t0 = time.perf_counter()
-                    enc(xb.to(dev).float().mul_(1 / 255))
-                    sync()
-                    times.append((time.perf_counter() - t0) * 1000)
-                ms[b] = statistics.median(times)
+                    fast(xb.to(dev).float().mul_(1 / 255).contiguous(memory_format=torch.channels_last))
+                times, times_fast = [], []
+                for _ in range(encoder_reps):   # interleaved: machine load hits both alike
+                    for net, cl, out in ((enc, False, times), (fast, True, times_fast)):
+                        sync()
+                        t0 = time.perf_counter()
+                        x = xb.to(dev).float().mul_(1 / 255)
+                        net(x.contiguous(memory_format=torch.channels_last) if cl else x)
+                        sync()
+                        out.append((time.perf_counter() - t0) * 1000)
+                ms[b], ms_fast[b] = statistics.median(times), statistics.median(times_fast)
+                speedup[b] = statistics.median([a / f for a, f in zip(times, times_fast)])
         return {"profile": cfg.profile, "channels": cfg.channels, "batch_size": cfg.batch_size,
                 "device": str(dev), "bf16": run.bf16, "channels_last": run.channels_last, "loader": loader.kind,
                 "threads": torch.get_num_threads(), "parameters": count_parameters(run.model),
@@ -869,7 +876,9 @@ def bench(data_dir=None, steps: int = 60, profile: str = "cpu", block: int = 10,
                 "train_img_per_s_loader": statistics.median(rates_l),
                 "train_img_per_s_memory": statistics.median(rates_m),
                 "loader_over_compute": statistics.median(ratios),
-                "encoder_ms_b1": ms[1], "encoder_ms_b16": ms[16], "blocks": nblocks, "block_steps": block}
+                "encoder_ms_b1": ms[1], "encoder_ms_b16": ms[16],
+                "inference_encoder_ms_b1": ms_fast[1], "inference_encoder_ms_b16": ms_fast[16],
+                "eager_over_inference_b1": speedup[1], "eager_over_inference_b16": speedup[16], "blocks": nblocks, "block_steps": block}
     finally:
         torch.set_num_threads(threads_before)
         if tmp is not None:
