@@ -239,7 +239,8 @@ def test_cli_run_and_bench(dataset, tmp_path):
     assert cfg.heads == ["rec", "pred"] and cfg.fraction == 0.5 and cfg.channels == 4
     assert "plan" not in _rows(out / "train.csv")[0]
     b = bench(dataset, steps=4, block=2, config=tiny(dataset), encoder_reps=3)
-    for k in ("train_img_per_s_loader", "train_img_per_s_memory", "loader_over_compute", "encoder_ms_b1", "encoder_ms_b16"):
+    for k in ("train_img_per_s_loader", "train_img_per_s_memory", "loader_over_compute", "encoder_ms_b1", "encoder_ms_b16",
+              "inference_encoder_ms_b1", "eager_over_inference_b16"):
         assert b[k] > 0, k
 
 

@@ -75,6 +75,10 @@ def _shares(summary: dict, parts: dict) -> dict:
     return {k: round(v / total, 3) for k, v in parts.items()}
 
 
+AGENT_ENVS = (1, 2, 4)
+"""Vector env sizes of the agent section (4 envs on 2 cores: SUMO in 4 processes, one encoder batch of 4)."""
+
+
 @section("agent")
 def agent_section(args) -> dict:
     """Closed-loop DQN training speed on intersection5 at 100 vehicles (env + encoder + DQN update), the
@@ -87,20 +91,21 @@ def agent_section(args) -> dict:
         raw = measure_raw("intersection5", 100, max(500, args.steps), args.blocks, args.seed, control="speed")
         step_length = EnvConfig().sim.step_length
         out["raw_sim_s_per_s"] = round(raw["raw_steps_per_s"] * step_length, 1)
-        for n in (1, 2):
+        sims = {}
+        for n in AGENT_ENVS:
             summary, parts = _timed_run("ours", enc, max(200, args.steps // 5), n, tmp / f"run{n}")
             sfx = f"{n}_env{'s' if n > 1 else ''}"
             out[f"steps_per_s_{sfx}"] = round(summary["steps_per_s"], 1)
-            out[f"sim_s_per_s_{sfx}"] = round(summary["sim_s_per_s"], 1)
+            out[f"sim_s_per_s_{sfx}"] = sims[n] = round(summary["sim_s_per_s"], 1)
             if n == 1:
                 out["share"] = share = _shares(summary, parts)
                 out["overhead_share"] = round(1.0 - (share["sumo"] + share["raster"] + share["encoder"]), 3)
             log(f"agent: {n} env(s): {summary['steps_per_s']:.1f} steps/s, {summary['sim_s_per_s']:.1f} sim s/s")
-        out["sim_s_per_s"] = max(out["sim_s_per_s_1_env"], out["sim_s_per_s_2_envs"])
+        out["sim_s_per_s"] = max(sims.values())
         out["sim_over_raw"] = round(out["sim_s_per_s"] / out["raw_sim_s_per_s"], 3)
         out["decision_s"] = EnvConfig().decision_s
         out["note"] = ("untrained CPU-profile VAE (speed only), hazard on, control 'speed' (no sublane model), default "
-                       "decision interval and trainer settings; sim_s_per_s = the better of 1 and 2 envs; raw = one "
+                       "decision interval and trainer settings; sim_s_per_s = the best of 1, 2 and 4 envs; raw = one "
                        "libsumo process with the same options, same run; shares from the 1-env run")
     return out
 
