@@ -309,3 +309,18 @@ def test_export_keeps_two_vaes_with_the_same_heads_apart(tmp_path):
         assert Path(ck["encoder"]) == Path(d["vae"]) and Path(d["vae"]).read_bytes() == enc.read_bytes()
     assert export_run(runs[1], out)["vae"] == done[1]["vae"]  # again: the same folder, no third copy
     assert len(list((out / "vae").iterdir())) == 2
+
+
+def test_shipped_training_configs_load_and_check():
+    from sumo_bev.config import EnvConfig, merge
+    from training.dqn import make_config
+
+    root = Path(__file__).parents[1] / "training" / "configs"
+    files = sorted(root.glob("*.yaml"))
+    assert {f.name for f in files} >= {"cpu_speed.yaml", "cpu_drive.yaml"}
+    for f in files:
+        cfg = make_config(f)
+        cfg.validate(str(f))
+        merge(EnvConfig(), dict(cfg.env), "env")   # the env overrides name real fields
+    drive = make_config(root / "cpu_drive.yaml")
+    assert drive.total_steps == 90_000 and drive.control == "speed" and drive.env == {"reward": {"headway": -10.0}}
