@@ -852,19 +852,23 @@ def bench(data_dir=None, steps: int = 60, profile: str = "cpu", block: int = 10,
         enc.eval().requires_grad_(False)
         fast = for_inference(enc)   # what FrozenRepresentation runs: BN folded, channels-last
         ms, ms_fast, speedup = {}, {}, {}
+
+        def forward(net, channels_last: bool):
+            x = xb.to(dev).float().mul_(1 / 255)
+            net(x.contiguous(memory_format=torch.channels_last) if channels_last else x)
+
         with torch.no_grad():
             for b in (1, 16):
                 xb = torch.from_numpy(np.ascontiguousarray(first["bev"][:b]))
                 for _ in range(5):
-                    enc(xb.to(dev).float().mul_(1 / 255))
-                    fast(xb.to(dev).float().mul_(1 / 255).contiguous(memory_format=torch.channels_last))
+                    forward(enc, False)
+                    forward(fast, True)
                 times, times_fast = [], []
                 for _ in range(encoder_reps):   # interleaved: machine load hits both alike
                     for net, cl, out in ((enc, False, times), (fast, True, times_fast)):
                         sync()
                         t0 = time.perf_counter()
-                        x = xb.to(dev).float().mul_(1 / 255)
-                        net(x.contiguous(memory_format=torch.channels_last) if cl else x)
+                        forward(net, cl)
                         sync()
                         out.append((time.perf_counter() - t0) * 1000)
                 ms[b], ms_fast[b] = statistics.median(times), statistics.median(times_fast)
