@@ -127,6 +127,33 @@ def test_bad_heads_and_config():
         make_config("cpu", nope=1)
     with pytest.raises(ConfigError, match="fraction"):
         make_config("cpu", fraction=0.0)
+    with pytest.raises(ConfigError, match="pool"):
+        make_config("cpu", pool="max")
+    with pytest.raises(ConfigError, match="decoder_start"):
+        make_config("cpu", decoder_start=4)
+
+
+@pytest.mark.parametrize("size", [64, 128])
+def test_encoder_pool_and_decoder_start_shapes(size):
+    x = torch.rand(2, 11, size, size)
+    for pool in ("avg", "flatten"):
+        for start in (32, 16, 8):
+            m = MultiHeadVAE(["rec", "plan"], channels=4, latent_dim=3, height=size, width=size, pool=pool,
+                             decoder_start=start)
+            out = m(x, sample=False)
+            assert out["mu"].shape == (2, 3) and out["rec"].shape == (2, 3, size, size)
+            assert m.encoder.feature_dim == 32 * (1 if pool == "avg" else (size // 32) ** 2)
+            assert m.decoders["rec"].fc.out_features == 32 * (size // start) ** 2
+
+
+def test_checkpoint_from_before_pool_and_decoder_start_loads_as_the_mirror(tmp_path):
+    from training.vae import load_vae, write_untrained_checkpoint
+    path = write_untrained_checkpoint(tmp_path / "vae.pt", channels=4, latent_dim=3)
+    ck = torch.load(path, weights_only=True)
+    del ck["config"]["pool"], ck["config"]["decoder_start"]
+    torch.save(ck, path)
+    model, cfg, _ = load_vae(path)
+    assert (cfg.pool, cfg.decoder_start) == ("avg", 32) and model.encoder.pool == "avg"
 
 
 def test_split_by_episode_has_no_overlap(dataset):
@@ -244,10 +271,11 @@ def test_cli_run_and_bench(dataset, tmp_path):
         assert b[k] > 0, k
 
 
-def test_for_inference_folds_every_batchnorm_and_keeps_the_outputs():
+@pytest.mark.parametrize("pool,start", [("avg", 32), ("flatten", 16), ("flatten", 8)])
+def test_for_inference_folds_every_batchnorm_and_keeps_the_outputs(pool, start):
     torch.manual_seed(0)
     torch.set_num_threads(1)
-    model = MultiHeadVAE(heads=("rec", "pred"), channels=8, latent_dim=6)
+    model = MultiHeadVAE(heads=("rec", "pred"), channels=8, latent_dim=6, pool=pool, decoder_start=start)
     model.train()
     for m in model.modules():          # non-trivial BN statistics and affine parameters
         if isinstance(m, torch.nn.BatchNorm2d):

@@ -55,6 +55,12 @@ HEAD_BIAS = {"rec": -1.5, "plan": -4.0, "pred": -3.0}
 ALLOWED_HEADS = ({"rec"}, {"rec", "plan"}, {"rec", "pred"}, {"rec", "plan", "pred"})
 
 
+POOLS = ("avg", "flatten")
+"""How the encoder turns its last feature map into the vector fc_mu / fc_logvar read (see Encoder)."""
+DECODER_STARTS = (32, 16, 8)
+"""Strides of the first decoder map the latent's linear layer may write (see Decoder)."""
+
+
 def check_heads(heads) -> tuple[str, ...]:
     """Canonical tuple (in HEADS order) of a head set; ValueError unless it is one of the paper's."""
     hs = set(heads)
@@ -116,10 +122,13 @@ class Encoder(nn.Module):
     """ResNet-18 encoder: (N, in_channels, H, W) float in [0, 1] -> (mu, logvar), each (N, latent_dim)."""
 
     def __init__(self, in_channels: int = 11, latent_dim: int = 20, channels: int = 64,
-                 height: int = 64, width: int = 64, blocks=(2, 2, 2, 2)):
+                 height: int = 64, width: int = 64, blocks=(2, 2, 2, 2), pool: str = "avg"):
         super().__init__()
         _check_hw(height, width)
+        if pool not in POOLS:
+            raise ValueError(f"pool must be one of {POOLS}, got {pool!r}")
         self.in_channels, self.latent_dim, self.height, self.width = in_channels, latent_dim, height, width
+        self.pool = pool
         c = channels
         self.stem = nn.Sequential(nn.Conv2d(in_channels, c, 7, 2, 3, bias=False), nn.BatchNorm2d(c),
                                   nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1))
@@ -130,13 +139,16 @@ class Encoder(nn.Module):
             layers.append(nn.Sequential(*[BasicBlock(cin if k == 0 else w, w, stride if k == 0 else 1) for k in range(n)]))
             cin = w
         self.layers = nn.Sequential(*layers)
-        self.feature_dim = widths[-1]
+        # 'avg': ResNet's global average pool (8c features; where a vehicle is survives only through padding
+        # effects); 'flatten': the (8c, H/32, W/32) map flattened, which keeps the coarse position.
+        self.feature_dim = widths[-1] * (1 if pool == "avg" else (height // 32) * (width // 32))
         self.fc_mu = nn.Linear(self.feature_dim, latent_dim)
         self.fc_logvar = nn.Linear(self.feature_dim, latent_dim)
         _init(self)
 
     def features(self, x):
-        return torch.flatten(F.adaptive_avg_pool2d(self.layers(self.stem(x)), 1), 1)
+        h = self.layers(self.stem(x))
+        return torch.flatten(F.adaptive_avg_pool2d(h, 1) if self.pool == "avg" else h, 1)
 
     def forward(self, x):
         if x.dim() != 4 or x.shape[1] != self.in_channels:
@@ -147,22 +159,32 @@ class Encoder(nn.Module):
 
 
 class Decoder(nn.Module):
-    """Mirrored ResNet-18 decoder: (N, latent_dim) -> (N, out_channels, H, W) logits."""
+    """Mirrored ResNet-18 decoder: (N, latent_dim) -> (N, out_channels, H, W) logits.
+
+    ``start``: the stride (32, 16 or 8) of the map the first linear layer writes: H/32 x W/32 mirrors the
+    encoder; at 16 or 8 the linear layer places features at a finer grid and the first one or two stages
+    keep that size instead of up-sampling (more FLOPs, same stages and widths).
+    """
 
     def __init__(self, out_channels: int, latent_dim: int = 20, channels: int = 64,
-                 height: int = 64, width: int = 64, blocks=(2, 2, 2, 2)):
+                 height: int = 64, width: int = 64, blocks=(2, 2, 2, 2), start: int = 32):
         super().__init__()
         _check_hw(height, width)
+        if start not in DECODER_STARTS:
+            raise ValueError(f"decoder start must be one of {DECODER_STARTS}, got {start!r}")
         c = channels
-        self.c0, self.h0, self.w0 = 8 * c, height // 32, width // 32
+        self.c0, self.h0, self.w0 = 8 * c, height // start, width // start
         self.fc = nn.Linear(latent_dim, self.c0 * self.h0 * self.w0)
         self.bn0 = nn.BatchNorm2d(self.c0)
         widths = [8 * c, 4 * c, 2 * c, c]        # stage i ends at widths[i+1] (last stays c)
+        stride = start
         layers = []
         for i, n in enumerate(reversed(blocks)):
             w = widths[i]
             w_out = widths[i + 1] if i + 1 < len(widths) else c
-            up = i + 1 < len(widths)               # H/32 -> H/16 -> H/8 -> H/4, last stage keeps H/4
+            # H/32 -> H/16 -> H/8 -> H/4 over the first three stages; the last stage keeps H/4
+            up = i + 1 < len(widths) and 32 // 2 ** (i + 1) < stride
+            stride //= 2 if up else 1
             stage = [UpBlock(w, w) for _ in range(n - 1)] + [UpBlock(w, w_out, up=up)]
             layers.append(nn.Sequential(*stage))
         self.layers = nn.Sequential(*layers)
@@ -195,11 +217,12 @@ class MultiHeadVAE(nn.Module):
     """Encoder + one decoder per head in ``heads`` (a paper ablation: rec / rec+plan / rec+pred / all)."""
 
     def __init__(self, heads=HEADS, in_channels: int = 11, latent_dim: int = 20, channels: int = 64,
-                 height: int = 64, width: int = 64):
+                 height: int = 64, width: int = 64, pool: str = "avg", decoder_start: int = 32):
         super().__init__()
         self.heads = check_heads(heads)
-        self.encoder = Encoder(in_channels, latent_dim, channels, height, width)
-        self.decoders = nn.ModuleDict({h: Decoder(HEAD_CHANNELS[h], latent_dim, channels, height, width)
+        self.encoder = Encoder(in_channels, latent_dim, channels, height, width, pool=pool)
+        self.decoders = nn.ModuleDict({h: Decoder(HEAD_CHANNELS[h], latent_dim, channels, height, width,
+                                                  start=decoder_start)
                                        for h in self.heads})
         for h, dec in self.decoders.items():
             last = dec.up2[-1]

@@ -45,7 +45,7 @@ from sumo_bev.config import ConfigError, checker, from_dict, load_yaml, merge, p
 from .data import (BEVDataset, DatasetError, evenly_spaced, keys_for_heads, make_loader, split_episodes,
                    to_tensors)
 from .device import resolve_device
-from .models import Encoder, MultiHeadVAE, check_heads, count_parameters, for_inference, vae_loss
+from .models import DECODER_STARTS, POOLS, Encoder, MultiHeadVAE, check_heads, count_parameters, for_inference, vae_loss
 
 CKPT_FORMAT = "sumo-bev-vae/1"
 
@@ -80,6 +80,12 @@ class VAEConfig:
     """Size of the latent z (paper: 20)."""
     channels: int = 64
     """Base width c of the ResNet-18 encoder (stages c, 2c, 4c, 8c; 64 = paper, feature 512-d) and of the mirrored decoders."""
+    pool: str = "avg"
+    """Encoder's last feature map to vector: 'avg' (ResNet-18's global average pool, the paper) or 'flatten'
+    (the (8c, H/32, W/32) map flattened: keeps where things are at 1/32 resolution)."""
+    decoder_start: int = 32
+    """Stride of the first map each decoder's linear layer writes: 32 (H/32 x W/32, the mirror of the encoder),
+    16 or 8 (a finer grid; the first stages then keep their size instead of up-sampling)."""
     loss: str = "balanced"
     """Loss preset the loss fields below start from: 'balanced' (default) or 'paper' (eq. 7 exactly)."""
     w_rec: float = 1.0
@@ -170,6 +176,8 @@ class VAEConfig:
             raise ConfigError(f"{where + '.' if where else ''}heads: {e}") from None
         need(self.profile in PROFILES, "profile", f"must be one of {sorted(PROFILES)}, got {self.profile!r}")
         need(self.latent_dim >= 1, "latent_dim", "must be >= 1")
+        need(self.decoder_start in DECODER_STARTS, "decoder_start", f"must be one of {DECODER_STARTS}, got {self.decoder_start!r}")
+        need(self.pool in POOLS, "pool", f"must be one of {', '.join(POOLS)}, got {self.pool!r}")
         need(self.channels >= 2 and self.channels % 2 == 0, "channels", "must be an even number >= 2")
         for n in ("w_rec", "w_plan", "w_pred", "w_kl", "lr", "weight_decay", "grad_clip", "memory_limit_gb",
                   "checkpoint_minutes"):
@@ -351,7 +359,8 @@ def load_checkpoint(path, map_location="cpu") -> dict:
 
 
 def _build_model(cfg: VAEConfig, in_channels: int, height: int, width: int) -> MultiHeadVAE:
-    return MultiHeadVAE(cfg.heads, in_channels, cfg.latent_dim, cfg.channels, height, width)
+    return MultiHeadVAE(cfg.heads, in_channels, cfg.latent_dim, cfg.channels, height, width, pool=cfg.pool,
+                        decoder_start=cfg.decoder_start)
 
 
 def checkpoint_config(ck: dict, path) -> VAEConfig:
@@ -847,7 +856,7 @@ def bench(data_dir=None, steps: int = 60, profile: str = "cpu", block: int = 10,
             ratios.append(rl / rm)
         loader.close()
         # the encoder as load_encoder() returns it: fp32, default memory format, eval, no grad
-        enc = Encoder(len(ch.CHANNELS), cfg.latent_dim, cfg.channels, ds.height, ds.width).to(dev)
+        enc = Encoder(len(ch.CHANNELS), cfg.latent_dim, cfg.channels, ds.height, ds.width, pool=cfg.pool).to(dev)
         enc.load_state_dict({k: v.contiguous() for k, v in run.model.encoder.state_dict().items()})
         enc.eval().requires_grad_(False)
         fast = for_inference(enc)   # what FrozenRepresentation runs: BN folded, channels-last

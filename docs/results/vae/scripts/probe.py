@@ -1,10 +1,14 @@
 """Linear probes from mu: signal state on the route ahead (red vs not), ego speed, on validation episodes.
 
 Label: the BEV's tl_red (vs tl_green/tl_yellow) pixels that lie on the route channel in the 32 rows ahead of the ego.
+Also ridge R^2 of each BEV affordance reading (training/affordances.py: exp(-d / scale) of the free / trail / stop
+distances ahead, speed / 10 m/s), i.e. how much of what the driving agents read off the BEV a linear map of mu keeps.
 """
 import sys, torch, numpy as np
 from sumo_bev import channels as ch
 from training.data import BEVDataset, split_episodes
+from training.affordances import NAMES, BEVAffordances
+from sumo_bev.config import BEVConfig, EgoConfig
 from training.vae import load_vae
 torch.set_num_threads(1)
 
@@ -32,8 +36,10 @@ if __name__ == "__main__":
         keep = (red + go) > 0
         with torch.no_grad():
             mu = torch.cat([model.encoder(torch.from_numpy(bev[i:i + 256]).float() / 255)[0] for i in range(0, len(bev), 256)])
-        feats[name] = (mu[torch.from_numpy(keep)], torch.from_numpy((red > go)[keep]).float(), mu, torch.from_numpy(a["speed"]).float())
-    xtr, ytr, mtr, str_ = feats["train"]; xte, yte, mte, ste = feats["test"]
+        aff = BEVAffordances(BEVConfig(), EgoConfig().length_m)
+        reads = torch.cat([aff(torch.from_numpy(bev[i:i + 256]).float() / 255) for i in range(0, len(bev), 256)])
+        feats[name] = (mu[torch.from_numpy(keep)], torch.from_numpy((red > go)[keep]).float(), mu, torch.from_numpy(a["speed"]).float(), reads)
+    xtr, ytr, mtr, str_, atr = feats["train"]; xte, yte, mte, ste, ate = feats["test"]
     m, s = xtr.mean(0), xtr.std(0) + 1e-6
     w, b = fit_logreg((xtr - m) / s, ytr)
     acc = float((((xte - m) / s @ w + b > 0).float() == yte).float().mean())
@@ -44,4 +50,7 @@ if __name__ == "__main__":
     beta = torch.linalg.solve(X.T @ X + 1e-2 * torch.eye(X.shape[1]), X.T @ str_)
     Xt = torch.cat([(mte - M) / S, torch.ones(len(mte), 1)], 1)
     r2 = 1 - float(((Xt @ beta - ste) ** 2).mean() / ste.var())
-    print(f"{sys.argv[1]}: signal frames test {len(yte)} red share {float(yte.mean()):.3f} probe acc {acc:.3f} (majority {maj:.3f}); speed R2 {r2:.3f}", flush=True)
+    B = torch.linalg.solve(X.T @ X + 1e-2 * torch.eye(X.shape[1]), X.T @ atr)
+    r2_aff = 1 - ((Xt @ B - ate) ** 2).mean(0) / ate.var(0)
+    aff_txt = " ".join(f"{n} R2 {float(v):.3f}" for n, v in zip(NAMES, r2_aff))
+    print(f"{sys.argv[1]}: signal frames test {len(yte)} red share {float(yte.mean()):.3f} probe acc {acc:.3f} (majority {maj:.3f}); speed R2 {r2:.3f}; readings: {aff_txt}", flush=True)
