@@ -60,6 +60,8 @@ class SumoBridge:
         if not (self.vtypes_file.is_file() and self.vtypes_file.read_text() == xml):
             write_text(self.vtypes_file, xml)
         self._sizes: dict[str, tuple[float, float]] = {}
+        self._sized_ids: list[str] = []          # the id list whose (length, width) rows are in _sized
+        self._sized = np.zeros((0, 2))
         self.running = False
 
     def sumo_args(self, seed: int) -> list[str]:
@@ -96,6 +98,7 @@ class SumoBridge:
         self.running = True
         _active = self
         self._sizes.clear()
+        self._sized_ids, self._sized = [], np.zeros((0, 2))
 
     def close(self):
         global _active
@@ -145,17 +148,22 @@ class SumoBridge:
         n = len(others)
         if n == 0:
             return others, Boxes.empty()
-        pos = np.array([v.getPosition(i) for i in others], dtype=np.float64)
-        yaw = yaw_from_sumo_angle([v.getAngle(i) for i in others])
-        sizes = self._sizes
-        for i in others:
-            if i not in sizes:
-                sizes[i] = (v.getLength(i), v.getWidth(i))
-        lw = np.array([sizes[i] for i in others], dtype=np.float64)
-        if len(sizes) > 4 * n + 256:  # forget vehicles that left
-            keep = set(others)
-            for k in [k for k in sizes if k not in keep]:
-                del sizes[k]
+        get_pos, get_angle = v.getPosition, v.getAngle
+        pos = np.array([get_pos(i) for i in others], dtype=np.float64)
+        yaw = yaw_from_sumo_angle(np.fromiter(map(get_angle, others), np.float64, n))
+        if others != self._sized_ids:   # the set of vehicles changed (most steps it does not)
+            sizes = self._sizes
+            for i in others:
+                if i not in sizes:
+                    sizes[i] = (v.getLength(i), v.getWidth(i))
+            lw = np.array([sizes[i] for i in others], dtype=np.float64)
+            lw.setflags(write=False)    # shared by every step's Boxes until the set changes
+            self._sized_ids, self._sized = others, lw
+            if len(sizes) > 4 * n + 256:  # forget vehicles that left
+                keep = set(others)
+                for k in [k for k in sizes if k not in keep]:
+                    del sizes[k]
+        lw = self._sized
         centre = centre_from_front(pos, yaw, lw[:, 0])
         return others, Boxes(np.column_stack([centre, yaw]), lw[:, 0], lw[:, 1])
 
