@@ -283,7 +283,7 @@ REWARD_PRESETS: dict[str, dict] = {
     # written as rates: at step_length 0.1 s every step gets exactly the paper's value.
     "paper": {"collision": -200.0, "speed_weight": 10.0, "overspeed": -100.0, "off_route": -10.0, "steer": -5.0,
               "lateral_accel": -2.0, "red_light": -10.0, "time": -1.0, "off_road": -200.0, "goal": 0.0,
-              "headway": 0.0},
+              "headway": 0.0, "idle": 0.0},
 }
 """Named reward weight sets; ``reward={'preset': 'paper'}`` starts from one (other fields still override)."""
 
@@ -334,6 +334,13 @@ class RewardConfig:
     """Safe bumper gap at standstill (metres) of the headway term."""
     headway_s: float = 1.0
     """Time headway of the headway term's safe gap (seconds)."""
+    idle: float = 0.0
+    """Per second the ego stands (speed below ``idle_speed``) while nothing it must wait for is in the way:
+    judged by the privileged rule driver (sumo_bev.drivers.RuleDriver, from the simulation's ground truth:
+    red or yellow light ahead, a leader, crossing traffic), which would accelerate. Waiting at a red, behind a
+    queue or for a gap costs nothing extra. 0 = off (the paper has no such term)."""
+    idle_speed: float = 0.5
+    """m/s below which the ego counts as standing for the idle term."""
 
     PRESETS = REWARD_PRESETS  # (class attribute, not a field: from_dict starts from PRESETS[preset])
 
@@ -346,6 +353,8 @@ class RewardConfig:
         need(self.target_speed > 0, where, "target_speed", "must be > 0")
         need(self.off_route_distance > 0, where, "off_route_distance", "must be > 0")
         need(self.headway <= 0, where, "headway", f"is a penalty: must be <= 0, got {self.headway}")
+        need(self.idle <= 0, where, "idle", f"is a penalty: must be <= 0, got {self.idle}")
+        need(self.idle_speed > 0, where, "idle_speed", f"must be > 0 m/s, got {self.idle_speed}")
         need(self.headway_gap_m > 0 and self.headway_s >= 0, where, "headway_gap_m/headway_s", "need headway_gap_m > 0, headway_s >= 0")
 
 

@@ -38,7 +38,7 @@ from .traffic import check_capacity, start_traffic
 
 
 REWARD_TERMS = ("collision", "speed", "off_route", "steer", "lateral_accel", "red_light", "time", "off_road", "goal",
-                "headway")
+                "headway", "idle")
 SIGNAL_STREAM = 7
 """Second entry of the seed sequence [episode_seed, SIGNAL_STREAM] that draws the signal offsets."""
 MIX_STREAM = 8
@@ -164,6 +164,12 @@ class SumoBEVEnv(gym.Env):
         self._hist_others: deque = deque(maxlen=self.history_steps + 1)
         self._hist_ego: deque = deque(maxlen=self.history_steps + 1)
         self._observe()
+        self._idle_judge = None
+        if self.cfg.reward.idle:
+            from .drivers import RuleDriver   # (drivers reads the env; imported here to keep the modules acyclic)
+
+            self._idle_judge = RuleDriver()
+            self._idle_judge.attach(self)
         self.steps = 0
         self.decisions = 0
         self._active, self._ended, self._closed = True, False, False
@@ -294,6 +300,7 @@ class SumoBEVEnv(gym.Env):
             "off_road": w.off_road if ev.off_road else 0.0,
             "goal": w.goal if ev.goal_reached else 0.0,
             "headway": self._headway_term(s, ev) if w.headway else 0.0,
+            "idle": self._idle_term(s, ev) if w.idle else 0.0,
         }
 
     def _headway_term(self, s: EgoState, ev) -> float:
@@ -304,6 +311,15 @@ class SumoBEVEnv(gym.Env):
         if gap >= safe:
             return 0.0
         return w.headway * min(1.0, 1.0 - gap / safe) * s.speed * self.dt
+
+    def _idle_term(self, s: EgoState, ev) -> float:
+        """idle * seconds of this step while the ego stands (below idle_speed) and the privileged rule driver
+        (sumo_bev.drivers.RuleDriver: ground truth of signals, leaders and crossing traffic) would accelerate."""
+        w = self.cfg.reward
+        if s.speed >= w.idle_speed or ev.collision or self._idle_judge is None:
+            return 0.0
+        a = self._idle_judge.act(self)
+        return w.idle * self.dt if self._idle_judge.acc_of[a] > 0 else 0.0
 
     def _info(self, ev, terms) -> dict:
         s = self.ego

@@ -191,6 +191,46 @@ def test_rule_driver_stops_at_a_red(make_env, policy):
         assert info["episode_stats"]["red_lights"] == 1  # the test can tell the difference
 
 
+def test_idle_term_costs_standing_on_a_free_road_not_waiting_at_a_red(make_env):
+    from evaluation.policies import load_policy
+
+    env = make_env("intersection5", vehicles=0, control="speed", reward={"idle": -5.0},
+                   sim={"episode_length_s": 40.0, "warmup_s": 1.0, "random_signal_offset": False})
+    obs, _ = env.reset(seed=4)
+    tl = env.bridge.libsumo.trafficlight
+    tl.setPhase("C", 3)
+    tl.setPhaseDuration("C", 60.0)  # red for the ego all episode
+    stop_s = stop_line_s(env)
+    brake = int(np.argmin(env.actions[:, 0]))
+    idle = []
+    for _ in range(40):          # 4 s of braking: the ego comes to a stand far before the red line
+        obs, r, term, trunc, info = env.step(brake)
+        idle.append((info["speed"], info["reward_terms"]["idle"]))
+    _, s, _ = env.route.project(env.ego.pose[:2])
+    assert stop_s - (s + env.cfg.ego.length_m / 2) > 20.0
+    standing = [t for v, t in idle if v < env.cfg.reward.idle_speed]
+    assert len(standing) >= 5 and all(t == pytest.approx(-5.0 * env.dt) for t in standing)
+    assert all(t == 0.0 for v, t in idle if v >= env.cfg.reward.idle_speed)
+    pol = load_policy("rule", control="speed")   # now drive up to the red line and wait there
+    pol.attach(env)
+    at_line = []
+    while True:
+        obs, r, term, trunc, info = env.step(int(pol.act(obs)[0]))
+        _, s, _ = env.route.project(env.ego.pose[:2])
+        if info["speed"] < 0.1 and stop_s - (s + env.cfg.ego.length_m / 2) < 6.0:
+            at_line.append(info["reward_terms"]["idle"])
+        if term or trunc:
+            break
+    # waiting at the red line is free (the step it comes to a stand the judge may still see room to creep)
+    assert info["episode_stats"]["red_lights"] == 0 and len(at_line) >= 20 and all(t == 0.0 for t in at_line[1:])
+
+
+@pytest.mark.parametrize("field,value", [("idle", 1.0), ("idle_speed", 0.0)])
+def test_idle_term_fields_are_checked(field, value):
+    with pytest.raises(ConfigError, match=field):
+        from_dict(EnvConfig, {"reward": {field: value}}, "env")
+
+
 def test_rule_driver_follows_a_stopped_car_without_hitting_it(make_env):
     from evaluation.policies import load_policy
 

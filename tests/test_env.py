@@ -21,7 +21,7 @@ from sumo_bev.config import ConfigError
 
 pytestmark = pytest.mark.usefixtures("one_simulation")
 
-TERMS = {"collision", "speed", "off_route", "steer", "lateral_accel", "red_light", "time", "off_road", "goal", "headway"}
+TERMS = {"collision", "speed", "off_route", "steer", "lateral_accel", "red_light", "time", "off_road", "goal", "headway", "idle"}
 IDS = {"sumo_bev/Roundabout-v0": "roundabout", "sumo_bev/Intersection5-v0": "intersection5",
        "sumo_bev/Intersection4-v0": "intersection4"}
 
