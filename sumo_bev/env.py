@@ -316,7 +316,7 @@ class SumoBEVEnv(gym.Env):
         """idle * seconds of this step while the ego stands (below idle_speed) and the privileged rule driver
         (sumo_bev.drivers.RuleDriver: ground truth of signals, leaders and crossing traffic) would accelerate."""
         w = self.cfg.reward
-        if s.speed >= w.idle_speed or ev.collision or self._idle_judge is None:
+        if s.speed >= w.idle_speed or ev.collision:
             return 0.0
         a = self._idle_judge.act(self)
         return w.idle * self.dt if self._idle_judge.acc_of[a] > 0 else 0.0

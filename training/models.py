@@ -177,14 +177,12 @@ class Decoder(nn.Module):
         self.fc = nn.Linear(latent_dim, self.c0 * self.h0 * self.w0)
         self.bn0 = nn.BatchNorm2d(self.c0)
         widths = [8 * c, 4 * c, 2 * c, c]        # stage i ends at widths[i+1] (last stays c)
-        stride = start
+        keep = DECODER_STARTS.index(start)       # leading stages that keep their size (0 at H/32, 2 at H/8)
         layers = []
         for i, n in enumerate(reversed(blocks)):
             w = widths[i]
             w_out = widths[i + 1] if i + 1 < len(widths) else c
-            # H/32 -> H/16 -> H/8 -> H/4 over the first three stages; the last stage keeps H/4
-            up = i + 1 < len(widths) and 32 // 2 ** (i + 1) < stride
-            stride //= 2 if up else 1
+            up = keep <= i < len(widths) - 1       # up to H/4 by the third stage; the last stage keeps H/4
             stage = [UpBlock(w, w) for _ in range(n - 1)] + [UpBlock(w, w_out, up=up)]
             layers.append(nn.Sequential(*stage))
         self.layers = nn.Sequential(*layers)
