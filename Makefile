@@ -21,6 +21,8 @@ DEVICE   ?= auto
 AGGRESSIVE ?= $(if $(filter intersection5 intersection4,$(SCENARIO)),0.5,0.2)
 EPISODES ?= 100
 RUNS     ?= 3
+ROOT     ?= runs/$(PROFILE)
+JOBS     ?=
 comma := ,
 HEADS_NAME = $(subst $(comma),_,$(HEADS))
 # trained here (runs/rl) if any, else the agents shipped under models/
@@ -41,7 +43,7 @@ help:
 	@echo "make evaluate SCENARIO=... METHOD=... [RUNS=3 EPISODES=100]  - paper tables under runs/eval/ (runs/rl agents, else models/)"
 	@echo "make generalise [METHOD=...]  - intersection5 agents on intersection4 (paper Table IV)"
 	@echo "make curves   - learning curves of every run under runs/rl"
-	@echo "make reproduce [PROFILE=cpu|paper]  - the paper's experiments end to end"
+	@echo "make reproduce [PROFILE=cpu|paper ROOT=runs/PROFILE JOBS=]  - the paper's experiments end to end, resumable"
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -98,7 +100,7 @@ curves: $(STAMP)
 	$(PY) -m evaluation.curves --runs runs/rl --out runs/eval/curves.png
 
 reproduce: $(STAMP)
-	$(PY) -m evaluation.pipeline --profile $(PROFILE) --device $(DEVICE)
+	$(PY) -m evaluation.pipeline --profile $(PROFILE) --root $(ROOT) --device $(DEVICE) $(if $(JOBS),--jobs $(JOBS))
 
 bench: $(STAMP)
 	$(PY) -m training.bench --json

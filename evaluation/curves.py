@@ -90,8 +90,9 @@ def bin_run(steps: np.ndarray, vals: np.ndarray, edges: np.ndarray) -> np.ndarra
     return out
 
 
-def binned_curves(runs: dict, metric: str = "reward", bins: int = 50) -> list[dict]:
-    """Rows of the binned curves for every scenario and method."""
+def binned_curves(runs: dict, metric: str = "reward", bins: int = 50, per_seed: dict | None = None) -> list[dict]:
+    """Rows of the binned curves for every scenario and method; ``per_seed`` (if given) receives
+    {(scenario, method): (bin centres, array seeds x bins)} for the per-seed lines."""
     if metric not in METRICS:
         raise ValueError(f"--metric must be one of {', '.join(METRICS)}, got {metric!r}")
     if bins < 1:
@@ -107,6 +108,8 @@ def binned_curves(runs: dict, metric: str = "reward", bins: int = 50) -> list[di
         centres = 0.5 * (edges[:-1] + edges[1:])
         for method in sorted(data):
             per = np.stack([bin_run(st, v * scale, edges) for st, v in data[method].values()])
+            if per_seed is not None:
+                per_seed[(scenario, method)] = (centres, per)
             n = np.isfinite(per).sum(0)
             with warnings.catch_warnings():  # all-NaN bins (no seed there) are dropped below
                 warnings.simplefilter("ignore", RuntimeWarning)
@@ -128,7 +131,10 @@ def _method_order(names):
     return sorted(names, key=lambda m: (known.index(m) if m in known else len(known), m))
 
 
-def plot(rows: list[dict], scenario: str, path, metric: str = "reward", seeds: dict | None = None):
+def plot(rows: list[dict], scenario: str, path, metric: str = "reward", seeds: dict | None = None,
+         per_seed: dict | None = None):
+    """Mean over seeds (bold) with a +-1 std band; with ``per_seed`` (see :func:`binned_curves`) also each seed's
+    curve as a thin faint line."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -142,8 +148,13 @@ def plot(rows: list[dict], scenario: str, path, metric: str = "reward", seeds: d
         mu = np.array([r["mean"] for r in rs])
         sd = np.array([r["std"] for r in rs])
         k = (seeds or {}).get(m)
-        line, = ax.plot(x, mu, label=f"{m} ({k} seed{'s' if k != 1 else ''})" if k else m, color=f"C{i}", lw=1.6)
-        ax.fill_between(x, mu - sd, mu + sd, color=line.get_color(), alpha=0.2, lw=0)
+        line, = ax.plot(x, mu, label=f"{m} ({k} seed{'s' if k != 1 else ''})" if k else m, color=f"C{i}",
+                        lw=2.2 if per_seed else 1.6)
+        ax.fill_between(x, mu - sd, mu + sd, color=line.get_color(), alpha=0.12 if per_seed else 0.2, lw=0)
+        if per_seed and (scenario, m) in per_seed:
+            cx, per = per_seed[(scenario, m)]
+            for curve in per:
+                ax.plot(cx, curve, color=line.get_color(), lw=0.7, alpha=0.35)
     ax.set_xlabel("environment steps")
     ax.set_ylabel(METRICS[metric][2])
     ax.set_title(f"{scenario}: {METRICS[metric][2]} (mean ± std over seeds)")
@@ -159,12 +170,20 @@ def plot(rows: list[dict], scenario: str, path, metric: str = "reward", seeds: d
     return str(p)
 
 
-def make_curves(runs_dir, out, metric: str = "reward", bins: int = 50) -> dict:
-    """Find runs, bin, write the PNG(s) and the CSV; returns {'pngs', 'csv', 'runs'}."""
+def make_curves(runs_dir, out, metric: str = "reward", bins: int = 50, methods=None, seed_lines: bool = False) -> dict:
+    """Find runs, bin, write the PNG(s) and the CSV; returns {'pngs', 'csv', 'runs'}.
+
+    methods: only these (method folder names); seed_lines: draw every seed's curve faintly under the mean."""
     from sumo_bev.csvio import write_csv_atomic
 
     runs = find_runs(runs_dir)
-    rows = binned_curves(runs, metric, bins)
+    if methods is not None:
+        runs = {sc: {m: s for m, s in ms.items() if m in set(methods)} for sc, ms in runs.items()}
+        runs = {sc: ms for sc, ms in runs.items() if ms}
+        if not runs:
+            raise FileNotFoundError(f"no training runs of {', '.join(methods)} under {runs_dir}")
+    per_seed: dict | None = {} if seed_lines else None
+    rows = binned_curves(runs, metric, bins, per_seed)
     out = Path(out)
     if not out.suffix:
         out = out.with_suffix(".png")
@@ -172,7 +191,7 @@ def make_curves(runs_dir, out, metric: str = "reward", bins: int = 50) -> dict:
     pngs = []
     for sc in scenarios:
         path = out if len(scenarios) == 1 else out.with_name(f"{out.stem}_{sc}{out.suffix}")
-        pngs.append(plot(rows, sc, path, metric, {m: len(s) for m, s in runs[sc].items()}))
+        pngs.append(plot(rows, sc, path, metric, {m: len(s) for m, s in runs[sc].items()}, per_seed))
     csv_path = out.with_suffix(".csv")
     write_csv_atomic(csv_path, CSV_COLUMNS, rows)
     counts = {sc: {m: len(s) for m, s in ms.items()} for sc, ms in runs.items()}
@@ -186,9 +205,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True, help="PNG path, e.g. runs/eval/curves.png (CSV beside it)")
     ap.add_argument("--metric", default="reward", choices=sorted(METRICS))
     ap.add_argument("--bins", type=int, default=50, help="bins of the common step grid (default 50)")
+    ap.add_argument("--methods", default=None, help="comma-separated method folders to plot (default: all)")
+    ap.add_argument("--seed-lines", action="store_true", help="also draw each seed's curve (thin, faint)")
     a = ap.parse_args(argv)
     try:
-        res = make_curves(a.runs, a.out, a.metric, a.bins)
+        res = make_curves(a.runs, a.out, a.metric, a.bins, a.methods.split(",") if a.methods else None, a.seed_lines)
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

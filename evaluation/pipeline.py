@@ -1,18 +1,31 @@
-"""The whole experiment, end to end: dataset -> VAEs -> DQN agents -> evaluation tables, curves, recordings.
+"""The paper's experiments end to end: dataset -> VAEs -> agents -> tables, curves, figures, report.
 
     python -m evaluation.pipeline --profile demo       # make demo: small, minutes on a laptop CPU
     python -m evaluation.pipeline --profile cpu        # make reproduce: the paper's experiments, reduced for a CPU
     python -m evaluation.pipeline --profile paper      # make reproduce PROFILE=paper: paper scale, for a GPU
+    python -m evaluation.pipeline --profile cpu --plan # what is done, what is left, and the order
 
-Every stage resumes from what an earlier (killed) run wrote: the dataset builder skips
-complete shards, the VAE and DQN trainers continue from their checkpoints, the evaluation
-skips (method, vehicles, run) units already in its results. Outputs go under
-``--root`` (default ``runs/<profile>``); the data under ``<root>/data``.
+The work is a graph of units (one dataset, one VAE per head set and dataset share, one agent
+per scenario x method x seed, one evaluation per scenario x method, ...), run by up to
+``--jobs`` processes at once, each unit when the units it needs are done. A unit is done when
+its final files exist, so the pipeline resumes at the unit where it stopped, also from a fresh
+clone that holds the finished files of an earlier run (the dataset, checkpoints and TensorBoard
+logs are never needed for that): an interrupted VAE or agent continues from its checkpoint, an
+interrupted evaluation from its ``results.csv``. Each unit logs to ``<root>/logs/<unit>.log``;
+``<root>/units.csv`` holds every unit's wall time; ``<root>/README.md`` is the report (tables
+next to the paper's numbers, figures, timings), rewritten at the end of every run.
+
+Outputs under ``--root`` (default ``runs/<profile>``): ``data/``, ``vae/<heads>[_<share>]/``,
+``rl/<scenario>/<method>/seed<k>/``, ``eval/<scenario>/`` (Tables I-III), ``eval/generalise/``
+(Table IV), ``eval/recordings_<scenario>/``, ``figures/`` (learning curves, Fig. 9).
 """
 from __future__ import annotations
 
 import argparse
+import csv
 import json
+import os
+import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -20,10 +33,12 @@ from pathlib import Path
 
 from sumo_bev.config import to_dict, write_yaml
 
+PIXEL_METHODS = ("dqn_cnn_e2e", "sac_ae", "curl")
+
 
 @dataclass
 class Profile:
-    """Sizes of one pipeline run."""
+    """Sizes of one pipeline run (every field is reported in ``<root>/profile.yaml``)."""
 
     name: str
     frames: int
@@ -32,148 +47,471 @@ class Profile:
     """'cpu' or 'paper' (training/vae.py PROFILES)."""
     vae_max_steps: int
     """Cap on VAE optimisation steps (0 = the profile's epochs)."""
-    heads: list[list[str]]
-    """VAE head sets to train (one VAE each)."""
-    methods: list[str]
-    """Methods to train (training/methods.py METHODS)."""
+    table_methods: list[str]
+    """The methods of Tables I-IV and of the state-of-the-art curves (paper Fig. 6)."""
     scenarios: list[str]
-    """Training scenarios of the DQN agents (the VAE sees roundabout + intersection5)."""
+    """Training scenarios of the agents (the VAE sees roundabout + intersection5)."""
     seeds: list[int]
     rl_steps: int
+    """Agent decisions per run, the same for every method."""
     curriculum: list[dict]
+    ablation_methods: list[str] = field(default_factory=list)
+    """The head ablation (paper Fig. 5): learning curves only."""
+    fractions: dict = field(default_factory=dict)
+    """Dataset-size ablation (paper Fig. 8): name -> share of the training episodes of a full-head VAE; the agent
+    ``ours_<name>`` is ``ours`` on it (curves beside ``ours`` and ``dqn_rec`` on the full dataset)."""
     control: str = "speed"
-    """The paper's tables use speed control (DQN on acceleration, tracker on steering)."""
+    """Control of the tables' agents (the paper's tables: DQN on acceleration, tracker on steering)."""
+    curve_control: str = "speed"
+    """Control of the curves' agents (the paper's charts: 'full'). When it differs from ``control`` the curves'
+    methods are trained a second time under ``rl_<curve_control>/``."""
     num_envs: int = 2
+    jobs: int = 1
+    """Units at once (processes); an evaluation unit takes ``workers`` of them."""
     eval_vehicles: list[int] = field(default_factory=lambda: [10, 50, 100])
     eval_runs: int = 3
+    """Runs per table cell; with several training seeds, run i is the agent of seed i (so runs = seeds)."""
     eval_episodes: int = 100
     aggressive: dict = field(default_factory=lambda: {"roundabout": 0.2, "intersection5": 0.5, "intersection4": 0.5})
-    """Aggressive share in evaluation (the paper's 5-way tables use 50 %)."""
+    """Aggressive share in training and evaluation (the paper's 5-way tables use 50 %)."""
     generalise: bool = True
     """Evaluate intersection5 agents on intersection4 (paper Table IV)."""
     record: int = 1
-    """Recorded evaluation episodes per method (GIFs)."""
+    """Recorded evaluation episodes per table method and scenario (GIFs, 100 vehicles)."""
     workers: int = 2
-    """Parallel processes for the dataset and the evaluation."""
+    """Parallel processes of the dataset builder and of each evaluation."""
     references: list[str] = field(default_factory=lambda: ["rule", "autopilot", "always_brake"])
     """Reference rows of every table (privileged drivers = ceiling, always_brake = floor)."""
     rl_config: str = ""
-    """DQNConfig YAML the agents start from (before the fields the profile sets), e.g. training/configs/cpu_speed.yaml."""
+    """DQNConfig YAML the agents start from (before the fields the profile sets)."""
+    method_overrides: dict = field(default_factory=dict)
+    """DQNConfig fields per method on top of ``rl_config`` (e.g. the pixel methods' ``train_every``)."""
+    dataset: dict = field(default_factory=dict)
+    """DatasetConfig fields on top of its defaults (besides ``frames``)."""
+    vae_overrides: dict = field(default_factory=dict)
+    """VAEConfig fields on top of ``vae_profile``."""
+    rl_overrides: dict = field(default_factory=dict)
+    """DQNConfig fields for every agent, on top of ``rl_config`` (``method_overrides`` go on top of these)."""
+    eval_env: dict = field(default_factory=dict)
+    """EnvConfig overrides of every evaluation (on top of what the policies were trained with)."""
+    latent_figures: bool = True
+    """Paper Fig. 9 (latent violins and traversals) of the full-head VAE."""
+    description: str = ""
+    """What this profile cuts from the paper's protocol, and why (copied into the report)."""
 
+
+_CURRICULUM = [{"vehicles": 0, "steps": 2_000}, {"vehicles": 10, "steps": 7_000}, {"vehicles": 50, "steps": 14_000},
+               {"vehicles": 100, "steps": 0}]
+_HEAD_ABLATION = ["dqn_rec", "dqn_rec_plan", "dqn_rec_pred", "dqn_rec_plan_pred", "ours"]
+_TABLE_METHODS = ["dqn_cnn_e2e", "sac_ae", "curl", "dqn_rec", "ours"]
 
 PROFILES = {
     "demo": Profile(
-        name="demo", frames=3000, vae_profile="cpu", vae_max_steps=300, heads=[["rec", "plan", "pred"]],
-        methods=["ours"], scenarios=["intersection5"], seeds=[0], rl_steps=2000,
+        name="demo", frames=3000, vae_profile="cpu", vae_max_steps=300, table_methods=["ours"],
+        scenarios=["intersection5"], seeds=[0], rl_steps=2000,
         curriculum=[{"vehicles": 0, "steps": 500}, {"vehicles": 10, "steps": 500}, {"vehicles": 50, "steps": 500},
                     {"vehicles": 100, "steps": 0}],
-        eval_vehicles=[10, 100], eval_runs=1, eval_episodes=5, generalise=False, record=1, references=["rule"]),
+        eval_vehicles=[10, 100], eval_runs=1, eval_episodes=5, generalise=False, record=1, references=["rule"],
+        latent_figures=False, description="A smoke run of every stage in minutes; its numbers mean nothing."),
     "cpu": Profile(
-        name="cpu", frames=20000, vae_profile="cpu", vae_max_steps=0,
-        heads=[["rec"], ["rec", "plan"], ["rec", "pred"], ["rec", "plan", "pred"]],
-        methods=["dqn_rec", "dqn_rec_plan", "dqn_rec_pred", "dqn_rec_plan_pred", "ours"],
-        scenarios=["roundabout", "intersection5"], seeds=[0, 1, 2], rl_steps=45_000,
-        curriculum=[{"vehicles": 0, "steps": 2_000}, {"vehicles": 10, "steps": 7_000}, {"vehicles": 50, "steps": 14_000},
-                    {"vehicles": 100, "steps": 0}], num_envs=1, rl_config="training/configs/cpu_speed.yaml"),
+        name="cpu", frames=20000, vae_profile="cpu", vae_max_steps=0, table_methods=list(_TABLE_METHODS),
+        ablation_methods=list(_HEAD_ABLATION), fractions={"half": 0.5, "quarter": 0.25},
+        scenarios=["roundabout", "intersection5"], seeds=[0, 1, 2], rl_steps=45_000, curriculum=list(_CURRICULUM),
+        num_envs=1, jobs=3, eval_runs=3, eval_episodes=30, rl_config="training/configs/cpu_drive.yaml",
+        method_overrides={m: {"train_every": 4} for m in PIXEL_METHODS},
+        description=(
+            "The paper's protocol cut to about a working day on a 2-core CPU: a 20 k-frame dataset and the CPU VAE "
+            "(ResNet-18 at 1/4 width, 8 epochs); 45 k decisions per agent (0.5 s each, 6.25 h simulated) for every "
+            "method with the CPU driving recipe (training/configs/cpu_drive.yaml: speed control, headway term); 3 "
+            "seeds; the curves' agents are the tables' agents (speed control; the paper's charts use full control); "
+            "the pixel methods (dqn_cnn_e2e, sac_ae, curl) take one gradient step per 4 decisions instead of one per "
+            "decision (their CNN update is 87-95 % of their step: at one per decision their 18 runs alone cost "
+            "~8 h here); tables of 3 runs x 30 episodes (the paper: x 100), run i = the agent of training seed i.")),
     "paper": Profile(
-        name="paper", frames=200_000, vae_profile="paper", vae_max_steps=0,
-        heads=[["rec"], ["rec", "plan"], ["rec", "pred"], ["rec", "plan", "pred"]],
-        methods=["dqn_rec", "dqn_rec_plan", "dqn_rec_pred", "dqn_rec_plan_pred", "ours"],
+        name="paper", frames=200_000, vae_profile="paper", vae_max_steps=0, table_methods=list(_TABLE_METHODS),
+        ablation_methods=list(_HEAD_ABLATION), fractions={"half": 0.5, "quarter": 0.25},
         scenarios=["roundabout", "intersection5"], seeds=[0, 1, 2, 3, 4], rl_steps=500_000,
         curriculum=[{"vehicles": 0, "steps": 50_000}, {"vehicles": 10, "steps": 100_000},
-                    {"vehicles": 50, "steps": 150_000}, {"vehicles": 100, "steps": 0}], num_envs=4, workers=4),
+                    {"vehicles": 50, "steps": 150_000}, {"vehicles": 100, "steps": 0}], curve_control="full",
+        num_envs=4, jobs=2, workers=4, description="The paper's scale, for a GPU machine."),
 }
 
 
-def _say(msg: str):
-    print(f"[pipeline] {msg}", flush=True)
+# --------------------------------------------------------------------------------------
+# the units
+# --------------------------------------------------------------------------------------
 
 
-def run(profile: Profile, root, device: str = "auto") -> dict:
-    """Run (or resume) every stage of `profile` under `root`; returns where each output is."""
-    from sumo_bev.dataset import DatasetConfig, build
-    from training.dqn import make_config as dqn_config, train as train_dqn
-    from training.methods import heads_name, vae_heads
-    from training.vae import make_config as vae_config, train as train_vae
+@dataclass
+class Unit:
+    """One job of the graph: ``kind`` is the function that runs it (``_run_<kind>``), ``args`` its inputs."""
 
+    key: str
+    kind: str
+    args: dict
+    deps: list[str] = field(default_factory=list)
+    slots: int = 1
+
+    @property
+    def stage(self) -> str:
+        return self.key.split("/")[0]
+
+
+def _vae_name(heads, fraction_name: str = "") -> str:
+    from training.methods import heads_name
+
+    return heads_name(heads) + (f"_{fraction_name}" if fraction_name else "")
+
+
+def _threads(profile: Profile) -> int:
+    return max(1, (os.cpu_count() or 1) // max(1, profile.jobs)) if profile.jobs > 1 else 0
+
+
+def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
+    """Every unit of `profile` in the order they are started when ready (tables' agents first)."""
+    from training.methods import METHODS, vae_heads
+
+    unknown = [m for m in profile.table_methods + profile.ablation_methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"profile {profile.name!r}: unknown method(s) {unknown} (known: {', '.join(METHODS)})")
     root = Path(root)
-    root.mkdir(parents=True, exist_ok=True)
-    write_yaml(to_dict(profile), root / "profile.yaml")
-    outputs: dict = {"root": str(root)}
-    t_all = time.time()
-    timings = {}
-
-    # 1. dataset (the VAE's training scenarios; intersection4 is held out)
-    t = time.time()
-    data = root / "data"
-    man = build(data, DatasetConfig(frames=profile.frames), workers=profile.workers)
-    outputs["dataset"] = str(data)
-    timings["dataset_s"] = time.time() - t
-    _say(f"dataset: {man['frames']} frames in {data} ({timings['dataset_s']:.0f} s)")
-
-    # 2. one VAE per head set
-    t = time.time()
-    vae_dir = root / "vae"
-    needed = set(vae_heads(profile.methods))
-    for heads in profile.heads:
-        if tuple(heads) not in needed:
-            continue
-        over = {"heads": list(heads), "data": str(data), "device": device}
+    units = [Unit("dataset", "dataset", {"out": str(root / "data"), "config": {**profile.dataset, "frames": profile.frames},
+                                         "workers": profile.workers}, slots=max(1, profile.workers))]
+    curve_methods = list(dict.fromkeys(profile.ablation_methods + profile.table_methods))
+    all_methods = list(dict.fromkeys(profile.table_methods + profile.ablation_methods
+                                     + (["ours"] if profile.fractions else [])))
+    # VAEs: one per head set any method needs, and the dataset-size ablation's shares of the full-head VAE
+    vaes: dict[str, dict] = {}
+    for heads in vae_heads(all_methods):
+        vaes[_vae_name(heads)] = {"heads": list(heads), "fraction": 1.0}
+    for name, share in profile.fractions.items():
+        vaes[_vae_name(("rec", "plan", "pred"), name)] = {"heads": ["rec", "plan", "pred"], "fraction": float(share)}
+    for name, v in vaes.items():
+        over = {**profile.vae_overrides, "heads": v["heads"], "data": str(root / "data"), "device": device,
+                "fraction": v["fraction"], "progress": False}
         if profile.vae_max_steps:
             over["max_steps"] = profile.vae_max_steps
-        summary = train_vae(vae_config(profile.vae_profile, **over), vae_dir / heads_name(heads))
-        _say(f"vae {heads_name(heads)}: {json.dumps(summary.get('val', summary))[:200]}")
-    outputs["vae"] = str(vae_dir)
-    timings["vae_s"] = time.time() - t
+        if _threads(profile):
+            over["threads"] = _threads(profile)
+        units.append(Unit(f"vae/{name}", "vae", {"profile": profile.vae_profile, "over": over,
+                                                  "out": str(root / "vae" / name)}, deps=["dataset"]))
 
-    # 3. DQN agents
-    t = time.time()
-    rl_root = root / "rl"
-    policies: dict[str, list[str]] = {}
-    for scenario in profile.scenarios:
-        for method in profile.methods:
-            for seed in profile.seeds:
-                out = rl_root / scenario / method / f"seed{seed}"
-                cfg = dqn_config(profile.rl_config or None, scenario=scenario, method=method, vae_dir=str(vae_dir),
-                                 control=profile.control, total_steps=profile.rl_steps, num_envs=profile.num_envs,
-                                 seed=seed, aggressive=profile.aggressive.get(scenario, 0.2), device=device,
-                                 curriculum=[dict(s) for s in profile.curriculum])
-                summary = train_dqn(cfg, out)
-                _say(f"dqn {scenario}/{method}/seed{seed}: {summary['steps']} steps, {summary['episodes']} episodes, "
-                     f"{summary['steps_per_s']:.0f} steps/s")
-                policies.setdefault(scenario, []).append(str(out / "policy.pt"))
-    outputs["rl"] = str(rl_root)
-    timings["rl_s"] = time.time() - t
+    def agent(scenario, label, method, seed, control, sub="rl", encoder_vae=None) -> Unit:
+        from training.methods import get as get_method
 
-    # 4. evaluation tables, recordings, learning curves, generalisation
-    from evaluation.curves import make_curves
+        rep = get_method(method).representation
+        deps = []
+        over = {**profile.rl_overrides, **profile.method_overrides.get(method, {})}
+        if getattr(rep, "kind", "") == "frozen_vae":
+            vname = encoder_vae or _vae_name(rep.heads)
+            deps.append(f"vae/{vname}")
+            if encoder_vae:
+                over["encoder"] = str(root / "vae" / vname / "vae.pt")
+        cfg = {**over, "scenario": scenario, "method": method, "vae_dir": str(root / "vae"), "control": control,
+               "total_steps": profile.rl_steps, "num_envs": profile.num_envs, "seed": seed,
+               "aggressive": profile.aggressive.get(scenario, 0.2), "device": device,
+               "curriculum": [dict(s) for s in profile.curriculum]}
+        return Unit(f"{sub}/{scenario}/{label}/seed{seed}", "rl",
+                    {"config_file": profile.rl_config, "config": cfg,
+                     "out": str(root / sub / scenario / label / f"seed{seed}")}, deps=deps)
+
+    table_rl, curve_rl = [], []
+    curve_sub = "rl" if profile.curve_control == profile.control else f"rl_{profile.curve_control}"
+    for seed in profile.seeds:  # seed-major: every method gets its first seed before any gets its second
+        for scenario in profile.scenarios:
+            for m in profile.table_methods:
+                table_rl.append(agent(scenario, m, m, seed, profile.control))
+            for m in curve_methods:
+                if curve_sub != "rl" or m not in profile.table_methods:
+                    curve_rl.append(agent(scenario, m, m, seed, profile.curve_control, curve_sub))
+            for name in profile.fractions:
+                curve_rl.append(agent(scenario, f"ours_{name}", "ours", seed, profile.curve_control, curve_sub,
+                                      encoder_vae=_vae_name(("rec", "plan", "pred"), name)))
+    if profile.latent_figures:
+        units.append(Unit("figures/latent", "latent", {"vae": str(root / "vae" / "rec_plan_pred" / "vae.pt"),
+                                                       "data": str(root / "data"),
+                                                       "out": str(root / "figures" / "latent")},
+                          deps=["dataset", "vae/rec_plan_pred"]))
+    # the cheap agents first (frozen-VAE states) and their tables; the pixel methods' agents after them
+    units += [u for u in table_rl if u.args["config"]["method"] not in PIXEL_METHODS]
+
+    # evaluations (before the curves' agents, so the tables come first): one unit per scenario x row, all rows of
+    # a table in one folder (the scheduler runs one unit per folder at a time)
+    ev_env = eval_env(profile)
+    ev_common = {"runs": profile.eval_runs, "episodes": profile.eval_episodes, "vehicles": profile.eval_vehicles,
+                 "control": profile.control, "device": device, "workers": profile.workers, "seeds_as_runs": True,
+                 "env": ev_env}
+    targets = [(sc, sc, "eval") for sc in profile.scenarios]
+    if profile.generalise and "intersection5" in profile.scenarios:
+        targets.append(("intersection5", "intersection4", "generalise"))
+    for trained_on, scenario, kind in targets:
+        folder = root / "eval" / ("generalise" if kind == "generalise" else scenario)
+        rows = [(r, [r], []) for r in profile.references]
+        rows += [(m, [str(root / "rl" / trained_on / m / f"seed{s}" / "policy.pt") for s in profile.seeds],
+                  [f"rl/{trained_on}/{m}/seed{s}" for s in profile.seeds]) for m in profile.table_methods]
+        for label, pols, deps in rows:
+            key = f"{kind}/{scenario}/{label}"
+            units.append(Unit(key, "evaluate", {**ev_common, "policies": pols, "label": label, "scenario": scenario,
+                                                "aggressive": profile.aggressive.get(scenario, 0.2),
+                                                "out": str(folder), "generalise": kind == "generalise"},
+                              deps=deps, slots=max(1, profile.workers)))
+    units += [u for u in table_rl if u.args["config"]["method"] in PIXEL_METHODS] + curve_rl
+    if profile.record:
+        for scenario in profile.scenarios:
+            pols = [str(root / "rl" / scenario / m / f"seed{profile.seeds[0]}" / "policy.pt") for m in profile.table_methods]
+            units.append(Unit(f"record/{scenario}", "evaluate",
+                              {"policies": pols, "label": None, "scenario": scenario, "runs": 1,
+                               "episodes": profile.record, "vehicles": [max(profile.eval_vehicles)],
+                               "control": profile.control, "device": device, "workers": 1, "seeds_as_runs": False,
+                               "env": ev_env,
+                               "aggressive": profile.aggressive.get(scenario, 0.2), "record": profile.record,
+                               "out": str(root / "eval" / f"recordings_{scenario}"), "generalise": False},
+                              deps=[f"rl/{scenario}/{m}/seed{profile.seeds[0]}" for m in profile.table_methods]))
+    return units
+
+
+def eval_env(profile: Profile) -> dict:
+    """The env overrides of every evaluation: the agents' observation and action settings (bev, ego, decision_s of
+    ``rl_config`` + ``rl_overrides``, which the learned rows inherit anyway), so that the reference rows run the same
+    episodes, then ``eval_env``."""
+    from sumo_bev.config import deep_merge, load_yaml
+
+    env = deep_merge((load_yaml(profile.rl_config) if profile.rl_config else {}).get("env") or {},
+                     profile.rl_overrides.get("env") or {})
+    return deep_merge({k: env[k] for k in ("bev", "ego", "decision_s") if k in env}, profile.eval_env)
+
+
+def is_done(unit: Unit) -> bool:
+    """Whether the unit's final files exist (nothing else is needed to skip it)."""
+    a = unit.args
+    out = Path(a.get("out", ""))
+    if unit.kind == "dataset":
+        mp = out / "manifest.json"
+        return mp.is_file() and int(json.loads(mp.read_text()).get("frames", 0)) >= int(a["config"]["frames"])
+    if unit.kind == "vae":
+        return (out / "vae.pt").is_file() and (out / "summary.json").is_file()
+    if unit.kind == "rl":
+        s = out / "summary.json"
+        return (out / "policy.pt").is_file() and s.is_file() and \
+            int(json.loads(s.read_text()).get("steps", 0)) >= int(a["config"]["total_steps"])
+    if unit.kind == "evaluate":
+        res = out / "results.csv"
+        if not res.is_file():
+            return False
+        label = a["label"] or None
+        with res.open(newline="") as f:
+            have = {(r["method"], int(r["vehicles"]), int(r["run"])) for r in csv.DictReader(f)}
+        labels = [label] if label else [_label_of(p) for p in a["policies"]]
+        return all((lb, int(v), r) in have for lb in labels for v in a["vehicles"] for r in range(int(a["runs"])))
+    if unit.kind == "latent":
+        return (out / "latent_violin.png").is_file() and (out / "latent_traversal.png").is_file()
+    raise ValueError(f"unknown unit kind {unit.kind!r}")
+
+
+def _label_of(policy: str) -> str:
+    """The table label a policy path gets without --label: its method (training.dqn layout: <method>/seed<k>)."""
+    p = Path(policy)
+    return p.parent.parent.name if p.suffix == ".pt" else str(policy)
+
+
+# --------------------------------------------------------------------------------------
+# running one unit (in this process)
+# --------------------------------------------------------------------------------------
+
+
+def _run_dataset(a: dict):
+    from sumo_bev.dataset import DatasetConfig, build
+
+    from sumo_bev.config import from_dict
+
+    man = build(a["out"], from_dict(DatasetConfig, a["config"], "profile.dataset"), workers=a["workers"], progress=False)
+    return {"frames": man["frames"]}
+
+
+def _run_vae(a: dict):
+    from training.vae import make_config, train
+
+    summary = train(make_config(a["profile"], **a["over"]), a["out"])
+    return summary.get("val", {})
+
+
+def _run_rl(a: dict):
+    from training.dqn import make_config, train
+
+    summary = train(make_config(a["config_file"] or None, **a["config"]), a["out"])
+    return {k: summary.get(k) for k in ("steps", "episodes", "steps_per_s")}
+
+
+def _run_evaluate(a: dict):
     from evaluation.evaluate import evaluate
     from evaluation.generalise import generalise
 
-    t = time.time()
-    eval_root = root / "eval"
-    outputs["tables"] = {}
-    for scenario, pols in policies.items():
-        res = evaluate(pols + [r for r in profile.references if r not in pols], eval_root / scenario, scenario=scenario, vehicles=profile.eval_vehicles,
-                       runs=profile.eval_runs, episodes=profile.eval_episodes,
-                       aggressive=profile.aggressive.get(scenario, 0.2), control=profile.control, device=device,
-                       record=profile.record, workers=profile.workers if profile.record == 0 else 1)
-        outputs["tables"][scenario] = str(eval_root / scenario / "tables.md")
-        if res.get("gifs"):
-            outputs.setdefault("recordings", []).extend(res["gifs"])
-        _say(f"evaluation {scenario}: {eval_root / scenario / 'tables.md'}")
-    if profile.generalise and "intersection5" in policies:
-        generalise(policies["intersection5"] + list(profile.references), eval_root / "generalise", scenario="intersection4",
-                   vehicles=profile.eval_vehicles, runs=profile.eval_runs, episodes=profile.eval_episodes,
-                   aggressive=profile.aggressive.get("intersection4", 0.5), control=profile.control, device=device,
-                   workers=profile.workers)
-        outputs["generalisation"] = str(eval_root / "generalise" / "tables.md")
-    outputs["curves"] = make_curves(rl_root, eval_root / "curves.png")["pngs"]
-    timings["eval_s"] = time.time() - t
-    timings["total_s"] = time.time() - t_all
-    outputs["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
+    kw = dict(scenario=a["scenario"], vehicles=a["vehicles"], runs=a["runs"], episodes=a["episodes"],
+              aggressive=a["aggressive"], control=a["control"], device=a["device"], workers=a["workers"],
+              threads=1, progress=False, seeds_as_runs=a["seeds_as_runs"], record=a.get("record", 0),
+              env=a.get("env") or None)
+    labels = [a["label"]] * len(a["policies"]) if a["label"] else None
+    fn = generalise if a["generalise"] else evaluate
+    res = fn(a["policies"], a["out"], labels=labels, **kw)
+    return {"units_run": res["units_run"], "gifs": len(res.get("gifs") or [])}
+
+
+def _run_latent(a: dict):
+    from training.latent import make_figures
+
+    return make_figures(a["vae"], a["data"], a["out"])
+
+
+def run_unit(unit: Unit) -> dict:
+    return globals()[f"_run_{unit.kind}"](unit.args)
+
+
+# --------------------------------------------------------------------------------------
+# the scheduler
+# --------------------------------------------------------------------------------------
+
+
+def _say(msg: str):
+    print(f"[pipeline {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+UNIT_COLUMNS = ["unit", "stage", "status", "start", "wall_s", "log"]
+
+
+def _write_units(path: Path, rows: dict):
+    from sumo_bev.csvio import write_csv_atomic
+
+    write_csv_atomic(path, UNIT_COLUMNS, sorted(rows.values(), key=lambda r: r["start"]))
+
+
+def _read_units(path: Path) -> dict:
+    if not path.is_file():
+        return {}
+    with path.open(newline="") as f:
+        return {r["unit"]: r for r in csv.DictReader(f)}
+
+
+def load_profile(path) -> Profile:
+    from sumo_bev.config import from_dict, load_yaml
+
+    return from_dict(Profile, load_yaml(path), str(path))
+
+
+def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, only: str | None = None) -> dict:
+    """Run (or resume) every unit of `profile` under `root`, then the figures and the report."""
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    write_yaml(to_dict(profile), root / "profile.yaml")
+    jobs = max(1, int(jobs or profile.jobs))
+    every = plan(profile, root, device)
+    prefixes = [p for p in (only or "").split(",") if p]
+    units = [u for u in every if not prefixes or any(u.key.startswith(p) for p in prefixes)]
+    by_key = {u.key: u for u in units}
+    done = {u.key for u in every if is_done(u)}
+    failed: set[str] = set()
+    timing_path = root / "units.csv"
+    timing = _read_units(timing_path)
+    (root / "logs").mkdir(exist_ok=True)
+    todo = [u for u in units if u.key not in done]
+    _say(f"profile {profile.name}: {len(every)} units, {len(done)} done, {len(todo)} to run now, {jobs} at once; "
+         f"root {root}")
+    running: dict[str, tuple] = {}
+    ran: list[str] = []
+    t_all = time.time()
+    while todo or running:
+        busy = sum(by_key[k].slots for k in running)
+        for u in list(todo):
+            if any(d in failed for d in u.deps):
+                todo.remove(u)
+                failed.add(u.key)
+                _say(f"skip {u.key}: a unit it needs failed")
+                continue
+            if not all(d in done for d in u.deps):
+                continue
+            if running and busy + min(u.slots, jobs) > jobs:
+                continue
+            if u.kind == "evaluate" and any(by_key[k].args.get("out") == u.args["out"] for k in running):
+                continue  # one writer per evaluation folder
+            todo.remove(u)
+            ran.append(u.key)
+            log = root / "logs" / (u.key.replace("/", "__") + ".log")
+            start = time.time()
+            if jobs == 1:
+                _say(f"run {u.key}")
+                status = "done"
+                try:
+                    info = run_unit(u)
+                    _say(f"done {u.key} ({time.time() - start:.0f} s): {json.dumps(info, default=str)[:200]}")
+                except (ValueError, FileNotFoundError, RuntimeError) as e:
+                    status = "failed"
+                    _say(f"FAILED {u.key}: {e}")
+                (done if status == "done" else failed).add(u.key)
+                timing[u.key] = {"unit": u.key, "stage": u.stage, "status": status, "start": round(start, 1),
+                                 "wall_s": round(time.time() - start, 1), "log": ""}
+                _write_units(timing_path, timing)
+                continue
+            cmd = [sys.executable, "-m", "evaluation.pipeline", "--root", str(root), "--device", device, "--unit", u.key]
+            fh = log.open("a")
+            running[u.key] = (subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT), start, fh, log)
+            busy += u.slots
+            _say(f"start {u.key} (log {log})")
+        if not running:
+            if todo:  # nothing can start: every remaining unit waits on a failed one
+                for u in todo:
+                    failed.add(u.key)
+                    _say(f"skip {u.key}: it needs a unit that did not run")
+                todo = []
+            break
+        time.sleep(2.0)
+        for key, (proc, start, fh, log) in list(running.items()):
+            if proc.poll() is None:
+                continue
+            fh.close()
+            del running[key]
+            ok = proc.returncode == 0 and is_done(by_key[key])
+            (done if ok else failed).add(key)
+            timing[key] = {"unit": key, "stage": by_key[key].stage, "status": "done" if ok else "failed",
+                           "start": round(start, 1), "wall_s": round(time.time() - start, 1), "log": str(log)}
+            _write_units(timing_path, timing)
+            _say(f"{'done' if ok else 'FAILED'} {key} in {time.time() - start:.0f} s"
+                 + ("" if ok else f" (rc {proc.returncode}; see {log})"))
+    outputs = finish(profile, root)
+    outputs.update({"units": len(every), "done": len(done), "ran": len(ran), "failed": sorted(failed),
+                    "wall_s_this_run": round(time.time() - t_all, 1)})
     (root / "outputs.json").write_text(json.dumps(outputs, indent=1, default=str))
     return outputs
+
+
+# --------------------------------------------------------------------------------------
+# figures and report (cheap; rewritten at the end of every run from whatever is done)
+# --------------------------------------------------------------------------------------
+
+
+def finish(profile: Profile, root: Path) -> dict:
+    """Learning curves of every figure, then the report; only from finished files."""
+    from evaluation.curves import make_curves
+
+    out: dict = {"root": str(root), "figures": {}}
+    fig_dir = root / "figures"
+    groups = {"head_ablation": profile.ablation_methods, "state_of_the_art": profile.table_methods,
+              "dataset_size": (["dqn_rec", "ours"] + [f"ours_{n}" for n in profile.fractions]) if profile.fractions else []}
+    curve_sub = "rl" if profile.curve_control == profile.control else f"rl_{profile.curve_control}"
+    for name, methods in groups.items():
+        if not methods:
+            continue
+        for metric in ("reward", "success", "crash"):
+            for sub in dict.fromkeys([curve_sub, "rl"] if name == "state_of_the_art" else [curve_sub]):
+                try:
+                    res = make_curves(root / sub, fig_dir / f"{name}_{metric}.png", metric, methods=methods,
+                                      seed_lines=True)
+                except FileNotFoundError:
+                    continue
+                out["figures"].setdefault(name, []).extend(res["pngs"])
+                break
+    from evaluation.report import write_report
+
+    out["report"] = write_report(profile, root)
+    return out
 
 
 def main(argv=None) -> int:
@@ -181,18 +519,38 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", choices=sorted(PROFILES), default="demo")
     ap.add_argument("--root", default=None, help="output folder (default runs/<profile>)")
     ap.add_argument("--device", default="auto", help="auto | cpu | cuda")
+    ap.add_argument("--jobs", type=int, default=None, help="units at once (default: the profile's)")
+    ap.add_argument("--only", default=None, metavar="PREFIX[,PREFIX...]",
+                    help="run only the units whose key starts with one of these (the others count as done if they are)")
+    ap.add_argument("--plan", action="store_true", help="list the units, done or not, and exit")
+    ap.add_argument("--unit", default=None, help=argparse.SUPPRESS)  # the scheduler's child processes
     a = ap.parse_args(argv)
     prof = PROFILES[a.profile]
     root = Path(a.root or f"runs/{prof.name}")
     try:
-        outputs = run(prof, root, a.device)
+        if a.unit:  # a child of the scheduler: the profile the parent wrote (it may be a custom one)
+            prof = load_profile(root / "profile.yaml")
+        if a.unit or a.plan:
+            units = plan(prof, root, a.device)
+            if a.plan:
+                for u in units:
+                    print(f"{'done' if is_done(u) else 'todo'}  {u.key}" + (f"  (needs {', '.join(u.deps)})" if u.deps else ""))
+                return 0
+            unit = {u.key: u for u in units}.get(a.unit)
+            if unit is None:
+                print(f"error: no unit {a.unit!r} in profile {prof.name}", file=sys.stderr)
+                return 2
+            info = run_unit(unit)
+            print(f"[unit {unit.key}] done: {json.dumps(info, default=str)[:400]}", flush=True)
+            return 0
+        outputs = run(prof, root, a.device, a.jobs, a.only)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print("\nOutputs:")
     for k, v in outputs.items():
         print(f"  {k}: {v}")
-    return 0
+    return 1 if outputs.get("failed") else 0
 
 
 if __name__ == "__main__":

@@ -1,0 +1,173 @@
+"""The report of a pipeline run: ``<root>/README.md``, rebuilt from whatever units have finished.
+
+It puts the run's Tables I-IV next to the paper's numbers (:mod:`evaluation.paper_numbers`) row
+by row, links the full tables, the learning curves, Fig. 9 and the recordings, and states the
+profile, the commit, the seeds and the wall time of every stage (``units.csv``). A cell
+whose evaluation has not run yet reads "not run yet"; nothing is filled in by hand.
+
+    python -m evaluation.report --profile cpu --root docs/results/reproduce/cpu
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from sumo_bev.csvio import read_csv
+
+from .paper_numbers import TABLES
+
+METRIC_TITLES = {"crash_pct": "crash %", "success_pct": "success %", "red_light_pct": "red-light passing %"}
+STAGE_NAMES = {"dataset": "dataset", "vae": "VAEs", "figures": "Fig. 9", "rl": "agents", "eval": "Tables I-III",
+               "generalise": "Table IV", "record": "recordings"}
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _summary(folder: Path) -> dict:
+    """{(method, vehicles): summary row} of one evaluation folder."""
+    return {(r["method"], int(r["vehicles"])): r for r in read_csv(folder / "summary.csv")}
+
+
+def _cell(row: dict | None, metric: str) -> str:
+    if row is None:
+        return "not run yet"
+    return f"{float(row[f'{metric}_mean']):.1f} ± {float(row[f'{metric}_std']):.1f}"
+
+
+def side_by_side(summary: dict, scenario: str, methods, references, vehicles, metric: str) -> list[str]:
+    """Markdown rows: method | paper at each vehicle count | sumo-bev at each vehicle count."""
+    paper = TABLES.get((scenario, metric), {})
+    vs = [v for v in vehicles if metric != "red_light_pct" or v == max(vehicles)]
+    head = ("| method | " + " | ".join(f"paper {v}" for v in vs) + " | "
+            + " | ".join(f"sumo-bev {v}" for v in vs) + " |")
+    out = [head, "|---|" + "---|" * (2 * len(vs))]
+    for m in list(methods) + list(references):
+        p = paper.get(m, {})
+        cells = [f"{p[v][0]:g} ± {p[v][1]:g}" if v in p else "–" for v in vs]
+        cells += [_cell(summary.get((m, v)), metric) for v in vs]
+        out.append(f"| {m} | " + " | ".join(cells) + " |")
+    return out
+
+
+def _runs_text(summary: dict) -> str:
+    rows = list(summary.values())
+    if not rows:
+        return ""
+    runs = sorted({int(r["runs"]) for r in rows})
+    eps = sorted({int(r["episodes_per_run"]) for r in rows})
+    return (f"{'/'.join(map(str, runs))} runs × {'/'.join(map(str, eps))} episodes per cell "
+            f"(the paper: 3 × 100).")
+
+
+def stage_times(root: Path) -> list[str]:
+    rows = read_csv(root / "units.csv")
+    stages: dict = {}
+    for r in rows:
+        s = stages.setdefault(r["unit"].split("/")[0], {"done": 0, "failed": 0, "wall": 0.0, "start": [], "end": []})
+        s["done" if r["status"] == "done" else "failed"] += 1
+        s["wall"] += float(r["wall_s"])
+        s["start"].append(float(r["start"]))
+        s["end"].append(float(r["start"]) + float(r["wall_s"]))
+    out = ["| stage | units run (done / failed) | sum of unit wall times | first start → last end |", "|---|---|---|---|"]
+    hm = lambda s: f"{s / 3600:.2f} h" if s >= 3600 else f"{s / 60:.1f} min"  # noqa: E731
+    for k, s in stages.items():
+        span = max(s["end"]) - min(s["start"])
+        out.append(f"| {STAGE_NAMES.get(k, k)} | {s['done']} / {s['failed']} | {hm(s['wall'])} | {hm(span)} |")
+    return out
+
+
+def write_report(profile, root) -> str:
+    from evaluation.pipeline import is_done, plan
+
+    root = Path(root)
+    units = plan(profile, root)
+    done = {u.key for u in units if is_done(u)}
+    per_stage: dict = {}
+    for u in units:
+        d = per_stage.setdefault(u.stage, [0, 0])
+        d[0] += u.key in done
+        d[1] += 1
+    lines = [f"# The paper's experiments, profile `{profile.name}`", "",
+             f"Produced by `python -m evaluation.pipeline --profile {profile.name} --root {root.as_posix()}` "
+             f"(report rebuilt {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} at commit {_commit()}). "
+             "Every number below is read from the files of this folder; a cell that says \"not run yet\" has no "
+             "finished evaluation.", ""]
+    if profile.description:
+        lines += ["**Profile.** " + profile.description, ""]
+    lines += [f"Seeds {profile.seeds}; {profile.rl_steps:,} decisions per agent; tables at "
+              f"{'/'.join(map(str, profile.eval_vehicles))} vehicles, aggressive share "
+              + ", ".join(f"{k} {v * 100:g} %" for k, v in profile.aggressive.items()) + ".", "",
+              "## Progress", "", "| stage | units done / planned |", "|---|---|"]
+    lines += [f"| {STAGE_NAMES.get(k, k)} | {d[0]} / {d[1]} |" for k, d in per_stage.items()]
+    lines += ["", "Wall time of the units run so far (`units.csv`; units run side by side, so the stage spans overlap):",
+              ""] + stage_times(root) + [""]
+
+    scen_title = {"roundabout": "Roundabout", "intersection5": "5-way intersection"}
+    for scenario in profile.scenarios:
+        folder = root / "eval" / scenario
+        summ = _summary(folder)
+        lines += [f"## {scen_title.get(scenario, scenario)}: the paper (CARLA) next to sumo-bev", "",
+                  f"{_runs_text(summ) or 'No evaluation finished yet.'} Full tables (with timeouts, off-road, reward, "
+                  f"episode length): [eval/{scenario}/tables.md](eval/{scenario}/tables.md). The reference rows "
+                  "(`rule`, `autopilot`: privileged drivers; `always_brake`) have no paper counterpart.", ""]
+        for metric, table in (("crash_pct", "I"), ("success_pct", "II"), ("red_light_pct", "III")):
+            if metric == "red_light_pct" and scenario != "intersection5":
+                continue
+            lines += [f"**Table {table}: {METRIC_TITLES[metric]}** ({scenario})", ""]
+            lines += side_by_side(summ, scenario, profile.table_methods, profile.references, profile.eval_vehicles,
+                                  metric) + [""]
+    if profile.generalise and "intersection5" in profile.scenarios:
+        summ = _summary(root / "eval" / "generalise")
+        lines += ["## Table IV: intersection5 agents on intersection4, no further training", "",
+                  f"{_runs_text(summ) or 'No evaluation finished yet.'} Full tables: "
+                  "[eval/generalise/tables.md](eval/generalise/tables.md).", ""]
+        for metric in ("crash_pct", "success_pct", "red_light_pct"):
+            lines += [f"**{METRIC_TITLES[metric]}**", ""]
+            lines += side_by_side(summ, "intersection4", profile.table_methods, profile.references,
+                                  profile.eval_vehicles, metric) + [""]
+    figs = sorted((root / "figures").glob("*.png"))
+    if figs:
+        lines += ["## Learning curves", "",
+                  "Training episodes binned by decision (mean over seeds bold, each seed faint, band ±1 std); "
+                  "`head_ablation_*` is the paper's Fig. 5 shape, `state_of_the_art_*` Fig. 6, `dataset_size_*` "
+                  "Fig. 8. CSVs beside the PNGs.", ""]
+        lines += [f"![{f.stem}](figures/{f.name})" for f in figs] + [""]
+    lat = root / "figures" / "latent"
+    if (lat / "latent_violin.png").is_file():
+        lines += ["## Fig. 9: the latent space of the full-head VAE", "",
+                  "![violins](figures/latent/latent_violin.png)", "", "![traversals](figures/latent/latent_traversal.png)",
+                  ""]
+    gifs = sorted(root.glob("eval/recordings_*/gifs/*.gif"))
+    if gifs:
+        lines += ["## Recordings (seed 0 agents, 100 vehicles)", ""]
+        lines += [f"- [{g.relative_to(root).as_posix()}]({g.relative_to(root).as_posix()})" for g in gifs] + [""]
+    from sumo_bev.atomic import replacing
+
+    path = root / "README.md"
+    with replacing(path) as tmp:
+        Path(tmp).write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def main(argv=None) -> int:
+    from evaluation.pipeline import PROFILES
+
+    ap = argparse.ArgumentParser(prog="python -m evaluation.report", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
+    ap.add_argument("--root", required=True)
+    a = ap.parse_args(argv)
+    print(write_report(PROFILES[a.profile], a.root))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

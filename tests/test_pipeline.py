@@ -1,0 +1,86 @@
+"""The experiment pipeline: its unit graph, and a tiny profile run end to end (real SUMO, real torch, child processes)."""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+
+from evaluation.pipeline import PIXEL_METHODS, PROFILES, Profile, is_done, load_profile, plan, run
+from sumo_bev.config import to_dict, write_yaml
+
+
+def test_cpu_profile_plan_covers_every_experiment_in_a_useful_order(tmp_path):
+    prof = PROFILES["cpu"]
+    units = plan(prof, tmp_path)
+    keys = [u.key for u in units]
+    assert len(keys) == len(set(keys))
+    by = {u.key: u for u in units}
+    for sc in prof.scenarios:
+        for m in prof.table_methods + prof.ablation_methods + ["ours_half", "ours_quarter"]:
+            for s in prof.seeds:
+                assert f"rl/{sc}/{m}/seed{s}" in by, (sc, m, s)
+        for r in prof.references + prof.table_methods:
+            assert f"eval/{sc}/{r}" in by
+    assert {f"generalise/intersection4/{m}" for m in prof.table_methods} <= set(keys)
+    assert {k for k in keys if k.startswith("vae/")} == {
+        "vae/rec", "vae/rec_plan", "vae/rec_pred", "vae/rec_plan_pred", "vae/rec_plan_pred_half", "vae/rec_plan_pred_quarter"}
+    half = by["rl/roundabout/ours_half/seed1"]
+    assert half.deps == ["vae/rec_plan_pred_half"] and half.args["config"]["encoder"].endswith("rec_plan_pred_half/vae.pt")
+    assert by["vae/rec_plan_pred_quarter"].args["over"]["fraction"] == 0.25
+    for u in units:
+        if u.kind == "rl":
+            cfg = u.args["config"]
+            assert cfg["total_steps"] == prof.rl_steps and cfg["control"] == "speed"
+            assert cfg.get("train_every") == (4 if cfg["method"] in PIXEL_METHODS else None)
+    ev = by["eval/intersection5/ours"]
+    assert ev.deps == [f"rl/intersection5/ours/seed{s}" for s in prof.seeds] and ev.args["episodes"] == prof.eval_episodes
+    assert by["eval/roundabout/rule"].deps == []
+    # the cheap agents, then the tables, then the pixel methods' agents
+    first_eval = keys.index("eval/roundabout/rule")
+    assert max(keys.index(f"rl/{sc}/{m}/seed{s}") for sc in prof.scenarios for m in ("ours", "dqn_rec")
+               for s in prof.seeds) < first_eval < min(keys.index(k) for k in keys if "/dqn_cnn_e2e/seed" in k)
+
+
+def test_profiles_survive_their_yaml_and_bad_methods_are_named(tmp_path):
+    for name, prof in PROFILES.items():
+        write_yaml(to_dict(prof), tmp_path / f"{name}.yaml")
+        assert load_profile(tmp_path / f"{name}.yaml") == prof
+    bad = Profile(name="x", frames=1, vae_profile="cpu", vae_max_steps=1, table_methods=["ours", "dqn_best"],
+                  scenarios=["intersection5"], seeds=[0], rl_steps=1, curriculum=[])
+    with pytest.raises(ValueError, match="dqn_best"):
+        plan(bad, tmp_path)
+
+
+TINY = Profile(
+    name="tiny", frames=30, vae_profile="cpu", vae_max_steps=4, table_methods=["ours"], scenarios=["intersection5"],
+    seeds=[0], rl_steps=120, curriculum=[{"vehicles": 0, "steps": 0}], num_envs=1, jobs=2, workers=1,
+    eval_vehicles=[10], eval_runs=1, eval_episodes=1, generalise=False, record=0, references=["rule"],
+    dataset={"scenarios": ["intersection5"], "episodes_per_shard": 1, "vehicles": 20, "episode_s": 8.0,
+             "warmup_s": 5.0, "frame_every": 4},
+    vae_overrides={"channels": 8, "batch_size": 8},
+    rl_overrides={"learning_starts": 50, "batch_size": 16, "buffer_size": 1000, "progress": False,
+                  "env": {"sim": {"warmup_s": 3, "episode_length_s": 10}, "decision_s": 0.1}},
+    eval_env={"sim": {"warmup_s": 3, "episode_length_s": 10}})
+
+
+def test_tiny_profile_runs_every_stage_in_child_processes_and_resumes(tmp_path):
+    root = tmp_path / "run"
+    out = run(TINY, root, device="cpu")
+    assert out["failed"] == [] and out["ran"] == out["units"]
+    assert all(is_done(u) for u in plan(TINY, root))
+    with open(root / "eval" / "intersection5" / "results.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert sorted(r["method"] for r in rows) == ["ours", "rule"]
+    with open(root / "units.csv", newline="") as f:
+        assert {r["status"] for r in csv.DictReader(f)} == {"done"}
+    assert (root / "figures" / "latent" / "latent_violin.png").is_file()
+    assert list((root / "figures").glob("state_of_the_art_success*.png"))
+    report = (root / "README.md").read_text()
+    assert "84.7 ± 3.4" in report  # the paper's Table II, ours at 10 cars, next to ...
+    ours10 = next(line for line in report.splitlines() if line.startswith("| ours |") and "84.7" in line)
+    assert "not run yet" not in ours10  # ... this run's number
+    # everything done: a second run starts nothing and rewrites the report
+    again = run(TINY, root, device="cpu")
+    assert again["ran"] == 0 and again["failed"] == []
+    assert Path(again["report"]).is_file()
