@@ -186,6 +186,8 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
         vaes[_vae_name(heads)] = {"heads": list(heads), "fraction": 1.0}
     for name, share in profile.fractions.items():
         vaes[_vae_name(("rec", "plan", "pred"), name)] = {"heads": ["rec", "plan", "pred"], "fraction": float(share)}
+    table_vaes = {_vae_name(h) for h in vae_heads(profile.table_methods)}
+    later_vaes = []  # the VAEs only the ablations need start after the tables' agents
     for name, v in vaes.items():
         over = {**profile.vae_overrides, "heads": v["heads"], "data": str(root / "data"), "device": device,
                 "fraction": v["fraction"], "progress": False}
@@ -193,8 +195,9 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
             over["max_steps"] = profile.vae_max_steps
         if _threads(profile):
             over["threads"] = _threads(profile)
-        units.append(Unit(f"vae/{name}", "vae", {"profile": profile.vae_profile, "over": over,
-                                                  "out": str(root / "vae" / name)}, deps=["dataset"]))
+        (units if name in table_vaes else later_vaes).append(
+            Unit(f"vae/{name}", "vae", {"profile": profile.vae_profile, "over": over, "out": str(root / "vae" / name)},
+                 deps=["dataset"]))
 
     def agent(scenario, label, method, seed, control, sub="rl", encoder_vae=None) -> Unit:
         from training.methods import get as get_method
@@ -233,7 +236,7 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
                                                        "out": str(root / "figures" / "latent")},
                           deps=["dataset", "vae/rec_plan_pred"]))
     # the cheap agents first (frozen-VAE states) and their tables; the pixel methods' agents after them
-    units += [u for u in table_rl if u.args["config"]["method"] not in PIXEL_METHODS]
+    units += [u for u in table_rl if u.args["config"]["method"] not in PIXEL_METHODS] + later_vaes
 
     # evaluations (before the curves' agents, so the tables come first): one unit per scenario x row, all rows of
     # a table in one folder (the scheduler runs one unit per folder at a time)
@@ -405,7 +408,7 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
     jobs = max(1, int(jobs or profile.jobs))
     every = plan(profile, root, device)
     prefixes = [p for p in (only or "").split(",") if p]
-    units = [u for u in every if not prefixes or any(u.key.startswith(p) for p in prefixes)]
+    units = [u for u in every if not prefixes or any(u.key == p or u.key.startswith(p.rstrip("/") + "/") for p in prefixes)]
     by_key = {u.key: u for u in units}
     done = {u.key for u in every if is_done(u)}
     failed: set[str] = set()
@@ -520,8 +523,9 @@ def main(argv=None) -> int:
     ap.add_argument("--root", default=None, help="output folder (default runs/<profile>)")
     ap.add_argument("--device", default="auto", help="auto | cpu | cuda")
     ap.add_argument("--jobs", type=int, default=None, help="units at once (default: the profile's)")
-    ap.add_argument("--only", default=None, metavar="PREFIX[,PREFIX...]",
-                    help="run only the units whose key starts with one of these (the others count as done if they are)")
+    ap.add_argument("--only", default=None, metavar="KEY[,KEY...]",
+                    help="run only these units and the units under them (rl/roundabout = every agent of the roundabout; "
+                         "the others count as done if they are)")
     ap.add_argument("--plan", action="store_true", help="list the units, done or not, and exit")
     ap.add_argument("--unit", default=None, help=argparse.SUPPRESS)  # the scheduler's child processes
     a = ap.parse_args(argv)
