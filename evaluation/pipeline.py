@@ -323,9 +323,8 @@ def _label_of(policy: str) -> str:
 
 
 def _run_dataset(a: dict):
-    from sumo_bev.dataset import DatasetConfig, build
-
     from sumo_bev.config import from_dict
+    from sumo_bev.dataset import DatasetConfig, build
 
     man = build(a["out"], from_dict(DatasetConfig, a["config"], "profile.dataset"), workers=a["workers"], progress=False)
     return {"frames": man["frames"]}
@@ -365,8 +364,51 @@ def _run_latent(a: dict):
     return make_figures(a["vae"], a["data"], a["out"])
 
 
-def run_unit(unit: Unit) -> dict:
-    return globals()[f"_run_{unit.kind}"](unit.args)
+class UnitBusy(RuntimeError):
+    """Another live process is running this unit (a second pipeline on the same root)."""
+
+
+def _lock_path(root, key: str) -> Path:
+    return Path(root) / "locks" / (key.replace("/", "__") + ".pid")
+
+
+def unit_holder(root, key: str) -> int | None:
+    """The pid of a live process that holds the unit's lock, else None (no lock, or a stale one)."""
+    try:
+        pid = int(_lock_path(root, key).read_text().strip())
+    except (OSError, ValueError):
+        return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except PermissionError:
+        pass
+    return pid
+
+
+def run_unit(unit: Unit, root) -> dict:
+    """Run one unit in this process under its lock (``<root>/locks/<unit>.pid``): a unit another live process
+    runs raises UnitBusy; a lock left by a dead process is taken over."""
+    path = _lock_path(root, unit.key)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            break
+        except FileExistsError:
+            holder = unit_holder(root, unit.key)
+            if holder is not None and holder != os.getpid():
+                raise UnitBusy(f"unit {unit.key} is being run by process {holder}") from None
+            path.unlink(missing_ok=True)
+    else:
+        raise UnitBusy(f"unit {unit.key}: could not take {path}")
+    os.write(fd, str(os.getpid()).encode())
+    os.close(fd)
+    try:
+        return globals()[f"_run_{unit.kind}"](unit.args)
+    finally:
+        path.unlink(missing_ok=True)
 
 
 # --------------------------------------------------------------------------------------
@@ -391,7 +433,7 @@ def _read_units(path: Path) -> dict:
     if not path.is_file():
         return {}
     with path.open(newline="") as f:
-        return {r["unit"]: r for r in csv.DictReader(f)}
+        return {r["unit"]: {**r, "start": float(r["start"]), "wall_s": float(r["wall_s"])} for r in csv.DictReader(f)}
 
 
 def load_profile(path) -> Profile:
@@ -435,6 +477,12 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
                 continue
             if u.kind == "evaluate" and any(by_key[k].args.get("out") == u.args["out"] for k in running):
                 continue  # one writer per evaluation folder
+            if is_done(u):  # finished meanwhile (by another pipeline on this root)
+                todo.remove(u)
+                done.add(u.key)
+                continue
+            if unit_holder(root, u.key) is not None:
+                continue  # another pipeline runs it: wait for it
             todo.remove(u)
             ran.append(u.key)
             log = root / "logs" / (u.key.replace("/", "__") + ".log")
@@ -443,7 +491,7 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
                 _say(f"run {u.key}")
                 status = "done"
                 try:
-                    info = run_unit(u)
+                    info = run_unit(u, root)
                     _say(f"done {u.key} ({time.time() - start:.0f} s): {json.dumps(info, default=str)[:200]}")
                 except (ValueError, FileNotFoundError, RuntimeError) as e:
                     status = "failed"
@@ -458,6 +506,9 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
             running[u.key] = (subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT), start, fh, log)
             busy += u.slots
             _say(f"start {u.key} (log {log})")
+        if not running and any(unit_holder(root, u.key) is not None for u in todo):
+            time.sleep(10.0)  # units held by another pipeline on this root: wait for them
+            continue
         if not running:
             if todo:  # nothing can start: every remaining unit waits on a failed one
                 for u in todo:
@@ -544,7 +595,11 @@ def main(argv=None) -> int:
             if unit is None:
                 print(f"error: no unit {a.unit!r} in profile {prof.name}", file=sys.stderr)
                 return 2
-            info = run_unit(unit)
+            try:
+                info = run_unit(unit, root)
+            except UnitBusy as e:
+                print(f"error: {e}", file=sys.stderr)
+                return 3
             print(f"[unit {unit.key}] done: {json.dumps(info, default=str)[:400]}", flush=True)
             return 0
         outputs = run(prof, root, a.device, a.jobs, a.only)

@@ -84,3 +84,27 @@ def test_tiny_profile_runs_every_stage_in_child_processes_and_resumes(tmp_path):
     again = run(TINY, root, device="cpu")
     assert again["ran"] == 0 and again["failed"] == []
     assert Path(again["report"]).is_file()
+
+
+def test_a_unit_runs_once_at_a_time_and_a_dead_holders_lock_is_taken_over(tmp_path):
+    import subprocess
+
+    from evaluation.pipeline import Unit, UnitBusy, _lock_path, run_unit, unit_holder
+
+    unit = Unit("figures/latent", "latent", {"vae": str(tmp_path / "missing" / "vae.pt"), "data": str(tmp_path),
+                                              "out": str(tmp_path / "fig")})
+    lock = _lock_path(tmp_path, unit.key)
+    lock.parent.mkdir(parents=True)
+    other = subprocess.Popen(["sleep", "30"])
+    try:
+        lock.write_text(str(other.pid))
+        assert unit_holder(tmp_path, unit.key) == other.pid
+        with pytest.raises(UnitBusy, match=str(other.pid)):
+            run_unit(unit, tmp_path)
+    finally:
+        other.kill()
+        other.wait()
+    assert unit_holder(tmp_path, unit.key) is None  # its holder is gone: the lock is stale
+    with pytest.raises(FileNotFoundError):  # taken over, the unit runs (and fails on its missing VAE) ...
+        run_unit(unit, tmp_path)
+    assert not lock.exists()  # ... and lets go of the lock
