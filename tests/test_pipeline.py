@@ -84,6 +84,12 @@ def test_tiny_profile_runs_every_stage_in_child_processes_and_resumes(tmp_path):
     again = run(TINY, root, device="cpu")
     assert again["ran"] == 0 and again["failed"] == []
     assert Path(again["report"]).is_file()
+    # a lost output: only its unit runs again, and units.csv keeps the earlier units' rows beside the new one
+    (root / "figures" / "latent" / "latent_violin.png").unlink()
+    third = run(TINY, root, device="cpu")
+    assert third["ran"] == 1 and third["failed"] == []
+    with open(root / "units.csv", newline="") as f:
+        assert len(list(csv.DictReader(f))) == out["units"]
 
 
 def test_a_unit_runs_once_at_a_time_and_a_dead_holders_lock_is_taken_over(tmp_path):
