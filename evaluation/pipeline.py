@@ -463,72 +463,82 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
     running: dict[str, tuple] = {}
     ran: list[str] = []
     t_all = time.time()
-    while todo or running:
-        busy = sum(by_key[k].slots for k in running)
-        for u in list(todo):
-            if any(d in failed for d in u.deps):
-                todo.remove(u)
-                failed.add(u.key)
-                _say(f"skip {u.key}: a unit it needs failed")
-                continue
-            if not all(d in done for d in u.deps):
-                continue
-            if running and busy + min(u.slots, jobs) > jobs:
-                continue
-            if u.kind == "evaluate" and any(by_key[k].args.get("out") == u.args["out"] for k in running):
-                continue  # one writer per evaluation folder
-            if is_done(u):  # finished meanwhile (by another pipeline on this root)
-                todo.remove(u)
-                done.add(u.key)
-                continue
-            if unit_holder(root, u.key) is not None:
-                continue  # another pipeline runs it: wait for it
-            todo.remove(u)
-            ran.append(u.key)
-            log = root / "logs" / (u.key.replace("/", "__") + ".log")
-            start = time.time()
-            if jobs == 1:
-                _say(f"run {u.key}")
-                status = "done"
-                try:
-                    info = run_unit(u, root)
-                    _say(f"done {u.key} ({time.time() - start:.0f} s): {json.dumps(info, default=str)[:200]}")
-                except (ValueError, FileNotFoundError, RuntimeError) as e:
-                    status = "failed"
-                    _say(f"FAILED {u.key}: {e}")
-                (done if status == "done" else failed).add(u.key)
-                timing[u.key] = {"unit": u.key, "stage": u.stage, "status": status, "start": round(start, 1),
-                                 "wall_s": round(time.time() - start, 1), "log": ""}
-                _write_units(timing_path, timing)
-                continue
-            cmd = [sys.executable, "-m", "evaluation.pipeline", "--root", str(root), "--device", device, "--unit", u.key]
-            fh = log.open("a")
-            running[u.key] = (subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT), start, fh, log)
-            busy += u.slots
-            _say(f"start {u.key} (log {log})")
-        if not running and any(unit_holder(root, u.key) is not None for u in todo):
-            time.sleep(10.0)  # units held by another pipeline on this root: wait for them
-            continue
-        if not running:
-            if todo:  # nothing can start: every remaining unit waits on a failed one
-                for u in todo:
+    try:
+        while todo or running:
+            busy = sum(by_key[k].slots for k in running)
+            for u in list(todo):
+                if any(d in failed for d in u.deps):
+                    todo.remove(u)
                     failed.add(u.key)
-                    _say(f"skip {u.key}: it needs a unit that did not run")
-                todo = []
-            break
-        time.sleep(2.0)
-        for key, (proc, start, fh, log) in list(running.items()):
-            if proc.poll() is None:
+                    _say(f"skip {u.key}: a unit it needs failed")
+                    continue
+                if not all(d in done for d in u.deps):
+                    continue
+                if running and busy + min(u.slots, jobs) > jobs:
+                    continue
+                if u.kind == "evaluate" and any(by_key[k].args.get("out") == u.args["out"] for k in running):
+                    continue  # one writer per evaluation folder
+                if is_done(u):  # finished meanwhile (by another pipeline on this root)
+                    todo.remove(u)
+                    done.add(u.key)
+                    continue
+                if unit_holder(root, u.key) is not None:
+                    continue  # another pipeline runs it: wait for it
+                todo.remove(u)
+                ran.append(u.key)
+                log = root / "logs" / (u.key.replace("/", "__") + ".log")
+                start = time.time()
+                if jobs == 1:
+                    _say(f"run {u.key}")
+                    status = "done"
+                    try:
+                        info = run_unit(u, root)
+                        _say(f"done {u.key} ({time.time() - start:.0f} s): {json.dumps(info, default=str)[:200]}")
+                    except (ValueError, FileNotFoundError, RuntimeError) as e:
+                        status = "failed"
+                        _say(f"FAILED {u.key}: {e}")
+                    (done if status == "done" else failed).add(u.key)
+                    timing[u.key] = {"unit": u.key, "stage": u.stage, "status": status, "start": round(start, 1),
+                                     "wall_s": round(time.time() - start, 1), "log": ""}
+                    _write_units(timing_path, timing)
+                    continue
+                cmd = [sys.executable, "-m", "evaluation.pipeline", "--root", str(root), "--device", device, "--unit", u.key]
+                fh = log.open("a")
+                running[u.key] = (subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT), start, fh, log)
+                busy += u.slots
+                _say(f"start {u.key} (log {log})")
+            if not running and any(unit_holder(root, u.key) is not None for u in todo):
+                time.sleep(10.0)  # units held by another pipeline on this root: wait for them
                 continue
+            if not running:
+                if todo:  # nothing can start: every remaining unit waits on a failed one
+                    for u in todo:
+                        failed.add(u.key)
+                        _say(f"skip {u.key}: it needs a unit that did not run")
+                    todo = []
+                break
+            time.sleep(2.0)
+            for key, (proc, start, fh, log) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                fh.close()
+                del running[key]
+                ok = proc.returncode == 0 and is_done(by_key[key])
+                (done if ok else failed).add(key)
+                timing[key] = {"unit": key, "stage": by_key[key].stage, "status": "done" if ok else "failed",
+                               "start": round(start, 1), "wall_s": round(time.time() - start, 1), "log": str(log)}
+                _write_units(timing_path, timing)
+                _say(f"{'done' if ok else 'FAILED'} {key} in {time.time() - start:.0f} s"
+                     + ("" if ok else f" (rc {proc.returncode}; see {log})"))
+    finally:  # stopped (Ctrl-C, SIGTERM) or crashed: stop the children too; they resume from their checkpoints
+        for proc, _start, _fh, _log in running.values():
+            proc.terminate()
+        for proc, _start, fh, _log in running.values():
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
             fh.close()
-            del running[key]
-            ok = proc.returncode == 0 and is_done(by_key[key])
-            (done if ok else failed).add(key)
-            timing[key] = {"unit": key, "stage": by_key[key].stage, "status": "done" if ok else "failed",
-                           "start": round(start, 1), "wall_s": round(time.time() - start, 1), "log": str(log)}
-            _write_units(timing_path, timing)
-            _say(f"{'done' if ok else 'FAILED'} {key} in {time.time() - start:.0f} s"
-                 + ("" if ok else f" (rc {proc.returncode}; see {log})"))
     outputs = finish(profile, root)
     outputs.update({"units": len(every), "done": len(done), "ran": len(ran), "failed": sorted(failed),
                     "wall_s_this_run": round(time.time() - t_all, 1)})
@@ -568,7 +578,14 @@ def finish(profile: Profile, root: Path) -> dict:
     return out
 
 
+def _exit_on_sigterm(signum, frame):
+    raise SystemExit(128 + signum)
+
+
 def main(argv=None) -> int:
+    import signal
+
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)  # so that the scheduler's cleanup runs on `kill`
     ap = argparse.ArgumentParser(prog="python -m evaluation.pipeline", description=__doc__.split("\n\n")[0])
     ap.add_argument("--profile", choices=sorted(PROFILES), default="demo")
     ap.add_argument("--root", default=None, help="output folder (default runs/<profile>)")

@@ -114,3 +114,35 @@ def test_a_unit_runs_once_at_a_time_and_a_dead_holders_lock_is_taken_over(tmp_pa
     with pytest.raises(FileNotFoundError):  # taken over, the unit runs (and fails on its missing VAE) ...
         run_unit(unit, tmp_path)
     assert not lock.exists()  # ... and lets go of the lock
+
+
+def test_a_stopped_pipeline_stops_its_children(tmp_path):
+    """SIGTERM to the scheduler ends the unit processes it started (they resume from their checkpoints later)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from evaluation.pipeline import _lock_path
+
+    write_yaml(to_dict(TINY), tmp_path / "tiny.yaml")
+    root = tmp_path / "run"
+    code = ("import signal, sys; from evaluation.pipeline import _exit_on_sigterm, load_profile, run; "
+            "signal.signal(signal.SIGTERM, _exit_on_sigterm); run(load_profile(sys.argv[1]), sys.argv[2], device='cpu')")
+    parent = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "tiny.yaml"), str(root)],
+                              cwd=Path(__file__).resolve().parents[1], stdout=subprocess.DEVNULL)
+    lock = _lock_path(root, "dataset")
+    deadline = time.time() + 60
+    while not lock.is_file() and time.time() < deadline:
+        time.sleep(0.2)
+    assert lock.is_file(), "the dataset unit never started"
+    child = int(lock.read_text() or 0) or None
+    while child is None:
+        time.sleep(0.1)
+        child = int(lock.read_text() or 0) or None
+    parent.send_signal(signal.SIGTERM)
+    assert parent.wait(timeout=90) == 128 + signal.SIGTERM
+    with pytest.raises(ProcessLookupError):
+        os.kill(child, 0)
+    assert not lock.exists()
