@@ -58,6 +58,24 @@ def side_by_side(summary: dict, scenario: str, methods, references, vehicles, me
     return out
 
 
+def orderings(summary: dict, scenario: str, methods, vehicles, metric: str) -> list[str]:
+    """One line per vehicle count: the paper's and this run's order of the methods both have, best first."""
+    paper = TABLES.get((scenario, metric), {})
+    better_low = metric != "success_pct"
+    out = []
+    for v in vehicles:
+        both = [m for m in methods if v in paper.get(m, {}) and (m, v) in summary]
+        if len(both) < 2:
+            continue
+        ours = {m: float(summary[(m, v)][f"{metric}_mean"]) for m in both}
+        theirs = {m: paper[m][v][0] for m in both}
+        rank = lambda d: sorted(d, key=lambda m: d[m] if better_low else -d[m])  # noqa: E731
+        a, b = rank(theirs), rank(ours)
+        same = "the same order" if a == b else (f"the same best ({a[0]})" if a[0] == b[0] else "a different best")
+        out.append(f"- {v} cars, {METRIC_TITLES[metric]}: paper {' > '.join(a)}; sumo-bev {' > '.join(b)} ({same})")
+    return out
+
+
 def _runs_text(summary: dict) -> str:
     rows = list(summary.values())
     if not rows:
@@ -125,6 +143,9 @@ def write_report(profile, root) -> str:
             lines += [f"**Table {table}: {METRIC_TITLES[metric]}** ({scenario})", ""]
             lines += side_by_side(summ, scenario, profile.table_methods, profile.references, profile.eval_vehicles,
                                   metric) + [""]
+            order = orderings(summ, scenario, profile.table_methods, profile.eval_vehicles, metric)
+            if order:
+                lines += ["Order of the methods both tables have (best first; ties in the order listed):", ""] + order + [""]
     if profile.generalise and "intersection5" in profile.scenarios:
         summ = _summary(root / "eval" / "generalise")
         lines += ["## Table IV: intersection5 agents on intersection4, no further training", "",

@@ -146,3 +146,15 @@ def test_a_stopped_pipeline_stops_its_children(tmp_path):
     with pytest.raises(ProcessLookupError):
         os.kill(child, 0)
     assert not lock.exists()
+
+
+def test_report_orders_the_methods_as_the_paper_and_this_run_rank_them():
+    from evaluation.report import orderings, side_by_side
+
+    summ = {("ours", 10): {"crash_pct_mean": "20", "crash_pct_std": "1"},
+            ("dqn_rec", 10): {"crash_pct_mean": "10", "crash_pct_std": "2"}}
+    lines = orderings(summ, "intersection5", ["dqn_rec", "ours"], [10, 50], "crash_pct")
+    assert lines == ["- 10 cars, crash %: paper ours > dqn_rec; sumo-bev dqn_rec > ours (a different best)"]
+    rows = side_by_side(summ, "intersection5", ["dqn_rec", "ours"], ["rule"], [10, 50], "crash_pct")
+    assert rows[2] == "| dqn_rec | 26.7 ± 0.5 | 33.7 ± 1.7 | 10.0 ± 2.0 | not run yet |"
+    assert rows[4].startswith("| rule | – | – | not run yet")
