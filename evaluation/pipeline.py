@@ -458,6 +458,10 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
     timing = _read_units(timing_path)
     (root / "logs").mkdir(exist_ok=True)
     todo = [u for u in units if u.key not in done]
+    writers: dict[str, list[Unit]] = {}  # evaluation folder -> the units that write it
+    for u in every:
+        if u.kind == "evaluate":
+            writers.setdefault(u.args["out"], []).append(u)
     _say(f"profile {profile.name}: {len(every)} units, {len(done)} done, {len(todo)} to run now, {jobs} at once; "
          f"root {root}")
     running: dict[str, tuple] = {}
@@ -476,8 +480,9 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
                     continue
                 if running and busy + min(u.slots, jobs) > jobs:
                     continue
-                if u.kind == "evaluate" and any(by_key[k].args.get("out") == u.args["out"] for k in running):
-                    continue  # one writer per evaluation folder
+                if u.kind == "evaluate" and any(v.key in running or unit_holder(root, v.key) is not None
+                                                for v in writers.get(u.args["out"], ())):
+                    continue  # one writer per evaluation folder (also across pipelines on this root)
                 if is_done(u):  # finished meanwhile (by another pipeline on this root)
                     todo.remove(u)
                     done.add(u.key)
