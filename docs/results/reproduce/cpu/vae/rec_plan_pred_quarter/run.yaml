@@ -1,0 +1,21 @@
+device: cpu
+bf16: false
+channels_last: true
+loader: memory
+torch: 2.13.0+cpu
+threads: 1
+dataset: docs/results/reproduce/cpu/data
+dataset_frames: 20376
+input_shape:
+- 11
+- 64
+- 64
+steps_per_epoch: 73
+total_steps: 584
+parameters: 2415949
+encoder_parameters: 713528
+train_episodes: 26
+val_episodes: 11
+train_frames: 4704
+val_frames: 2013
+resumed_from_step: null

@@ -1,0 +1,21 @@
+device: cpu
+bf16: false
+channels_last: true
+loader: memory
+torch: 2.13.0+cpu
+threads: 1
+dataset: docs/results/reproduce/cpu/data
+dataset_frames: 20376
+input_shape:
+- 11
+- 64
+- 64
+steps_per_epoch: 286
+total_steps: 2288
+parameters: 1848572
+encoder_parameters: 713528
+train_episodes: 101
+val_episodes: 11
+train_frames: 18363
+val_frames: 2013
+resumed_from_step: 286
