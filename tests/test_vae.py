@@ -131,6 +131,8 @@ def test_bad_heads_and_config():
         make_config("cpu", pool="max")
     with pytest.raises(ConfigError, match="decoder_start"):
         make_config("cpu", decoder_start=4)
+    with pytest.raises(ConfigError, match="decoder"):
+        make_config("cpu", decoder="mlp")
 
 
 @pytest.mark.parametrize("size", [64, 128])
@@ -144,6 +146,27 @@ def test_encoder_pool_and_decoder_start_shapes(size):
             assert out["mu"].shape == (2, 3) and out["rec"].shape == (2, 3, size, size)
             assert m.encoder.feature_dim == 32 * (1 if pool == "avg" else (size // 32) ** 2)
             assert m.decoders["rec"].fc.out_features == 32 * (size // start) ** 2
+
+
+@pytest.mark.parametrize("size", [64, 128])
+def test_broadcast_decoder_reads_position_from_its_grid(size):
+    torch.manual_seed(0)
+    m = MultiHeadVAE(["rec", "pred"], channels=4, latent_dim=3, height=size, width=size, decoder="broadcast")
+    out = m(torch.rand(2, 11, size, size), sample=False)
+    assert out["rec"].shape == (2, 3, size, size) and out["pred"].shape == (2, 1, size, size)
+    dec = m.decoders["pred"].eval()
+    # one z everywhere: any variation across the image comes from the coordinate channels
+    with torch.no_grad():
+        y = dec(torch.zeros(1, 3) + 0.5)
+    assert tuple(dec.grid.shape) == (1, 2, size // 8, size // 8) and float(y.std()) > 0
+    assert "grid" not in dec.state_dict()          # rebuilt from the size, not stored
+
+
+def test_broadcast_checkpoint_round_trip(tmp_path):
+    from training.vae import load_vae, write_untrained_checkpoint
+    path = write_untrained_checkpoint(tmp_path / "vae.pt", channels=4, latent_dim=3, decoder="broadcast")
+    model, cfg, _ = load_vae(path)
+    assert cfg.decoder == "broadcast" and type(model.decoders["rec"]).__name__ == "BroadcastDecoder"
 
 
 def test_checkpoint_from_before_pool_and_decoder_start_loads_as_the_mirror(tmp_path):

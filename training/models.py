@@ -58,6 +58,7 @@ ALLOWED_HEADS = ({"rec"}, {"rec", "plan"}, {"rec", "pred"}, {"rec", "plan", "pre
 POOLS = ("avg", "flatten")
 """How the encoder turns its last feature map into the vector fc_mu / fc_logvar read (see Encoder)."""
 DECODER_STARTS = (32, 16, 8)
+DECODERS = ("resnet", "broadcast")
 """Strides of the first decoder map the latent's linear layer may write (see Decoder)."""
 
 
@@ -198,6 +199,40 @@ class Decoder(nn.Module):
         return self.up2(self.up1(self.layers(h)))
 
 
+class BroadcastDecoder(nn.Module):
+    """Spatial-broadcast decoder (Watters et al. 2019): (N, latent_dim) -> (N, out_channels, H, W) logits.
+
+    z is tiled over an H/8 x W/8 grid and concatenated with two coordinate channels (column and row,
+    each in [-1, 1], image axes), so the convolutions read *where* from the grid and *what* from z
+    instead of drawing positions out of a linear layer. Residual stages at H/8 (4c) and H/4 (2c, c),
+    then the stem mirror of `Decoder` (H/4 -> H/2 -> H).
+    """
+
+    def __init__(self, out_channels: int, latent_dim: int = 20, channels: int = 64,
+                 height: int = 64, width: int = 64):
+        super().__init__()
+        _check_hw(height, width)
+        c = channels
+        h8, w8 = height // 8, width // 8
+        ys = torch.linspace(-1.0, 1.0, h8).view(1, 1, h8, 1).expand(1, 1, h8, w8)
+        xs = torch.linspace(-1.0, 1.0, w8).view(1, 1, 1, w8).expand(1, 1, h8, w8)
+        self.register_buffer("grid", torch.cat([xs, ys], 1).contiguous(), persistent=False)
+        self.inp = nn.Sequential(nn.Conv2d(latent_dim + 2, 4 * c, 1, bias=False), nn.BatchNorm2d(4 * c),
+                                 nn.ReLU(inplace=True))
+        self.layers = nn.Sequential(UpBlock(4 * c, 4 * c), UpBlock(4 * c, 2 * c, up=True),
+                                    UpBlock(2 * c, c), UpBlock(c, c))
+        self.up1 = nn.Sequential(nn.Upsample(scale_factor=2.0, mode="nearest"), nn.Conv2d(c, c, 3, 1, 1, bias=False),
+                                 nn.BatchNorm2d(c), nn.ReLU(inplace=True))
+        self.up2 = nn.Sequential(nn.Upsample(scale_factor=2.0, mode="nearest"), nn.Conv2d(c, out_channels, 3, 1, 1))
+        _init(self)
+
+    def forward(self, z):
+        n, (h8, w8) = z.shape[0], self.grid.shape[-2:]
+        tiled = z.view(n, -1, 1, 1).expand(n, z.shape[1], h8, w8)
+        h = self.inp(torch.cat([tiled, self.grid.to(z.dtype).expand(n, -1, -1, -1)], 1))
+        return self.up2(self.up1(self.layers(h)))
+
+
 def _init(module: nn.Module):
     for m in module.modules():
         if isinstance(m, nn.Conv2d):
@@ -215,13 +250,19 @@ class MultiHeadVAE(nn.Module):
     """Encoder + one decoder per head in ``heads`` (a paper ablation: rec / rec+plan / rec+pred / all)."""
 
     def __init__(self, heads=HEADS, in_channels: int = 11, latent_dim: int = 20, channels: int = 64,
-                 height: int = 64, width: int = 64, pool: str = "avg", decoder_start: int = 32):
+                 height: int = 64, width: int = 64, pool: str = "avg", decoder_start: int = 32,
+                 decoder: str = "resnet"):
         super().__init__()
         self.heads = check_heads(heads)
+        if decoder not in DECODERS:
+            raise ValueError(f"decoder must be one of {DECODERS}, got {decoder!r}")
         self.encoder = Encoder(in_channels, latent_dim, channels, height, width, pool=pool)
-        self.decoders = nn.ModuleDict({h: Decoder(HEAD_CHANNELS[h], latent_dim, channels, height, width,
-                                                  start=decoder_start)
-                                       for h in self.heads})
+        def make(h):
+            if decoder == "broadcast":
+                return BroadcastDecoder(HEAD_CHANNELS[h], latent_dim, channels, height, width)
+            return Decoder(HEAD_CHANNELS[h], latent_dim, channels, height, width, start=decoder_start)
+
+        self.decoders = nn.ModuleDict({h: make(h) for h in self.heads})
         for h, dec in self.decoders.items():
             last = dec.up2[-1]
             nn.init.normal_(last.weight, std=1e-3)

@@ -45,7 +45,7 @@ from sumo_bev.config import ConfigError, checker, from_dict, load_yaml, merge, p
 from .data import (BEVDataset, DatasetError, evenly_spaced, keys_for_heads, make_loader, split_episodes,
                    to_tensors)
 from .device import resolve_device
-from .models import DECODER_STARTS, POOLS, Encoder, MultiHeadVAE, check_heads, count_parameters, for_inference, vae_loss
+from .models import DECODER_STARTS, DECODERS, POOLS, Encoder, MultiHeadVAE, check_heads, count_parameters, for_inference, vae_loss
 
 CKPT_FORMAT = "sumo-bev-vae/1"
 
@@ -86,6 +86,9 @@ class VAEConfig:
     decoder_start: int = 32
     """Stride of the first map each decoder's linear layer writes: 32 (H/32 x W/32, the mirror of the encoder),
     16 or 8 (a finer grid; the first stages then keep their size instead of up-sampling)."""
+    decoder: str = "resnet"
+    """Each head's decoder: 'resnet' (the mirrored ResNet-18, the paper; ``decoder_start`` applies) or 'broadcast'
+    (z tiled over an H/8 x W/8 grid with two coordinate channels, then convolutions: a spatial-broadcast decoder)."""
     loss: str = "balanced"
     """Loss preset the loss fields below start from: 'balanced' (default) or 'paper' (eq. 7 exactly)."""
     w_rec: float = 1.0
@@ -177,6 +180,7 @@ class VAEConfig:
         need(self.profile in PROFILES, "profile", f"must be one of {sorted(PROFILES)}, got {self.profile!r}")
         need(self.latent_dim >= 1, "latent_dim", "must be >= 1")
         need(self.decoder_start in DECODER_STARTS, "decoder_start", f"must be one of {DECODER_STARTS}, got {self.decoder_start!r}")
+        need(self.decoder in DECODERS, "decoder", f"must be one of {', '.join(DECODERS)}, got {self.decoder!r}")
         need(self.pool in POOLS, "pool", f"must be one of {', '.join(POOLS)}, got {self.pool!r}")
         need(self.channels >= 2 and self.channels % 2 == 0, "channels", "must be an even number >= 2")
         for n in ("w_rec", "w_plan", "w_pred", "w_kl", "lr", "weight_decay", "grad_clip", "memory_limit_gb",
@@ -360,7 +364,7 @@ def load_checkpoint(path, map_location="cpu") -> dict:
 
 def _build_model(cfg: VAEConfig, in_channels: int, height: int, width: int) -> MultiHeadVAE:
     return MultiHeadVAE(cfg.heads, in_channels, cfg.latent_dim, cfg.channels, height, width, pool=cfg.pool,
-                        decoder_start=cfg.decoder_start)
+                        decoder_start=cfg.decoder_start, decoder=cfg.decoder)
 
 
 def checkpoint_config(ck: dict, path) -> VAEConfig:
