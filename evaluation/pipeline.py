@@ -258,7 +258,9 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
                                                 "aggressive": profile.aggressive.get(scenario, 0.2),
                                                 "out": str(folder), "generalise": kind == "generalise"},
                               deps=deps, slots=max(1, profile.workers)))
-    units += [u for u in table_rl if u.args["config"]["method"] in PIXEL_METHODS] + curve_rl
+    # then the curves' frozen-VAE agents (whole figures early), the pixel methods' agents last
+    pixel = lambda u: u.args["config"]["method"] in PIXEL_METHODS  # noqa: E731
+    units += [u for u in curve_rl if not pixel(u)] + [u for u in table_rl if pixel(u)] + [u for u in curve_rl if pixel(u)]
     if profile.record:
         for scenario in profile.scenarios:
             pols = [str(root / "rl" / scenario / m / f"seed{profile.seeds[0]}" / "policy.pt") for m in profile.table_methods]

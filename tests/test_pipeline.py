@@ -36,10 +36,12 @@ def test_cpu_profile_plan_covers_every_experiment_in_a_useful_order(tmp_path):
     ev = by["eval/intersection5/ours"]
     assert ev.deps == [f"rl/intersection5/ours/seed{s}" for s in prof.seeds] and ev.args["episodes"] == prof.eval_episodes
     assert by["eval/roundabout/rule"].deps == []
-    # the cheap agents, then the tables, then the pixel methods' agents
+    # the cheap agents, then the tables, then the curves' cheap agents, then the pixel methods' agents
     first_eval = keys.index("eval/roundabout/rule")
+    first_pixel = min(keys.index(k) for k in keys if "/dqn_cnn_e2e/seed" in k)
     assert max(keys.index(f"rl/{sc}/{m}/seed{s}") for sc in prof.scenarios for m in ("ours", "dqn_rec")
-               for s in prof.seeds) < first_eval < min(keys.index(k) for k in keys if "/dqn_cnn_e2e/seed" in k)
+               for s in prof.seeds) < first_eval < first_pixel
+    assert max(keys.index(k) for k in keys if "/ours_quarter/seed" in k or "/dqn_rec_pred/seed" in k) < first_pixel
 
 
 def test_profiles_survive_their_yaml_and_bad_methods_are_named(tmp_path):
