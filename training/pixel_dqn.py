@@ -67,19 +67,25 @@ def conv_sizes(obs_shape, cfg: CNNConfig) -> list[tuple[int, int]]:
     return out
 
 
+def pixels_in(x: torch.Tensor) -> torch.Tensor:
+    """uint8-valued (B, C, H, W) BEV pixel values -> float in [0, 1] in channels-last memory order, the order the
+    pixel encoders' conv weights are kept in (faster convolutions on a CPU; the values are the same)."""
+    return (x.float() * (1.0 / 255.0)).contiguous(memory_format=torch.channels_last)
+
+
 class PixelEncoder(nn.Module):
     """uint8-valued BEV (B, C, H, W) in 0..255 -> features (B, cfg.features)."""
 
     def __init__(self, obs_shape, cfg: CNNConfig):
         super().__init__()
-        self.conv = nn.Sequential(*conv_layers(obs_shape[0], cfg), nn.Flatten())
+        self.conv = nn.Sequential(*conv_layers(obs_shape[0], cfg), nn.Flatten()).to(memory_format=torch.channels_last)
         h, w = conv_sizes(obs_shape, cfg)[-1]
         flat = cfg.channels[-1] * h * w
         self.fc = nn.Sequential(nn.Linear(flat, cfg.features), nn.ReLU())
         self.features = cfg.features
 
     def forward(self, x):
-        return self.fc(self.conv(x.float() * (1.0 / 255.0)))
+        return self.fc(self.conv(pixels_in(x)))
 
 
 class PixelQNetwork(nn.Module):

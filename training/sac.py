@@ -53,7 +53,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .agents import mlp
-from .pixel_dqn import CNNConfig, conv_layers, conv_sizes
+from .pixel_dqn import CNNConfig, conv_layers, conv_sizes, pixels_in
 
 
 @dataclass
@@ -166,7 +166,7 @@ class SACEncoder(nn.Module):
 
     def __init__(self, obs_shape, cnn: CNNConfig, tanh: bool):
         super().__init__()
-        self.conv = nn.Sequential(*conv_layers(obs_shape[0], cnn), nn.Flatten())
+        self.conv = nn.Sequential(*conv_layers(obs_shape[0], cnn), nn.Flatten()).to(memory_format=torch.channels_last)
         self.sizes = conv_sizes(obs_shape, cnn)
         h, w = self.sizes[-1]
         self.fc = nn.Linear(cnn.channels[-1] * h * w, cnn.features)
@@ -175,7 +175,7 @@ class SACEncoder(nn.Module):
         self.features = cnn.features
 
     def forward(self, x):
-        z = self.ln(self.fc(self.conv(x.float() * (1.0 / 255.0))))
+        z = self.ln(self.fc(self.conv(pixels_in(x))))
         return torch.tanh(z) if self.tanh else z
 
 
