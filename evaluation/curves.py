@@ -170,13 +170,22 @@ def plot(rows: list[dict], scenario: str, path, metric: str = "reward", seeds: d
     return str(p)
 
 
-def make_curves(runs_dir, out, metric: str = "reward", bins: int = 50, methods=None, seed_lines: bool = False) -> dict:
+def make_curves(runs_dir, out, metric: str = "reward", bins: int = 50, methods=None, seed_lines: bool = False,
+                finished_only: bool = False) -> dict:
     """Find runs, bin, write the PNG(s) and the CSV; returns {'pngs', 'csv', 'runs'}.
 
-    methods: only these (method folder names); seed_lines: draw every seed's curve faintly under the mean."""
+    methods: only these (method folder names); seed_lines: draw every seed's curve faintly under the mean;
+    finished_only: only runs that wrote their final ``policy.pt`` (a run still training is left out)."""
     from sumo_bev.csvio import write_csv_atomic
 
     runs = find_runs(runs_dir)
+    if finished_only:
+        runs = {sc: {m: {k: f for k, f in seeds.items() if (f.parent / "policy.pt").is_file()} for m, seeds in ms.items()}
+                for sc, ms in runs.items()}
+        runs = {sc: {m: seeds for m, seeds in ms.items() if seeds} for sc, ms in runs.items()}
+        runs = {sc: ms for sc, ms in runs.items() if ms}
+        if not runs:
+            raise FileNotFoundError(f"no finished training runs (with policy.pt) under {runs_dir}")
     if methods is not None:
         runs = {sc: {m: s for m, s in ms.items() if m in set(methods)} for sc, ms in runs.items()}
         runs = {sc: ms for sc, ms in runs.items() if ms}

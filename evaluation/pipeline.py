@@ -574,7 +574,7 @@ def finish(profile: Profile, root: Path) -> dict:
             for sub in dict.fromkeys([curve_sub, "rl"] if name == "state_of_the_art" else [curve_sub]):
                 try:
                     res = make_curves(root / sub, fig_dir / f"{name}_{metric}.png", metric, methods=methods,
-                                      seed_lines=True)
+                                      seed_lines=True, finished_only=True)
                 except FileNotFoundError:
                     continue
                 out["figures"].setdefault(name, []).extend(res["pngs"])

@@ -303,6 +303,12 @@ def test_learning_curves_group_by_method_and_bin_on_a_common_grid(tiny, tmp_path
     assert curves_main(["--runs", str(rl / "roundabout"), "--out", str(tmp_path / "r.png")]) == 0
     assert (tmp_path / "r.png").is_file()
     assert curves_main(["--runs", str(tmp_path / "nothing"), "--out", str(tmp_path / "x.png")]) == 2
+    # finished_only: only the runs that wrote policy.pt (the tiny run did; the hand-written logs did not)
+    from evaluation.curves import make_curves
+    res = make_curves(rl, tmp_path / "f.png", "reward", finished_only=True)
+    assert res["runs"] == {"intersection5": {"ours": 1}}
+    with pytest.raises(FileNotFoundError, match="finished"):
+        make_curves(rl / "roundabout", tmp_path / "g.png", "reward", finished_only=True)
 
 
 # --------------------------------------------------------------------------------------
