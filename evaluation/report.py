@@ -86,6 +86,31 @@ def _runs_text(summary: dict) -> str:
             f"(the paper: 3 × 100).")
 
 
+def end_of_training(runs_dir: Path, scenario: str, methods, total_steps: int, share: float = 0.2) -> list[str]:
+    """Markdown rows: each method's training episodes that ended in the last ``share`` of its decisions (the
+    curves' final stretch), success / crash / timeout % as mean ± std over its finished seeds (population std)."""
+    import numpy as np
+
+    lo = (1.0 - share) * total_steps
+    out = ["| method | seeds | episodes | success % | crash % | timeout % |", "|---|---|---|---|---|---|"]
+    for m in methods:
+        per_seed, n_eps = [], 0
+        for d in sorted((runs_dir / scenario / m).glob("seed*")):
+            if not ((d / "policy.pt").is_file() and (d / "episodes.csv").is_file()):
+                continue  # still training
+            rows = [r for r in read_csv(d / "episodes.csv") if float(r["step"]) > lo]
+            if rows:
+                per_seed.append([100.0 * np.mean([float(r[k]) for r in rows]) for k in ("success", "crash", "timeout")])
+                n_eps += len(rows)
+        if not per_seed:
+            out.append(f"| {m} | 0 | – | not run yet | not run yet | not run yet |")
+            continue
+        a = np.asarray(per_seed)
+        cells = [f"{a[:, i].mean():.1f} ± {a[:, i].std():.1f}" for i in range(3)]
+        out.append(f"| {m} | {len(per_seed)} | {n_eps} | " + " | ".join(cells) + " |")
+    return out
+
+
 def stage_times(root: Path) -> list[str]:
     rows = read_csv(root / "units.csv")
     stages: dict = {}
@@ -162,6 +187,20 @@ def write_report(profile, root) -> str:
                   "`head_ablation_*` is the paper's Fig. 5 shape, `state_of_the_art_*` Fig. 6, `dataset_size_*` "
                   "Fig. 8. CSVs beside the PNGs.", ""]
         lines += [f"![{f.stem}](figures/{f.name})" for f in figs] + [""]
+    curve_sub = "rl" if profile.curve_control == profile.control else f"rl_{profile.curve_control}"
+    groups = [("head ablation (Fig. 5)", profile.ablation_methods),
+              ("dataset size (Fig. 8)", (["dqn_rec", "ours"] + [f"ours_{n}" for n in profile.fractions])
+               if profile.fractions else [])]
+    if any(methods for _, methods in groups) and (root / curve_sub).is_dir():
+        lines += ["## The curves' last stretch in numbers", "",
+                  f"Training episodes that ended in the last 20 % of each agent's {profile.rl_steps:,} decisions "
+                  f"(all at the curriculum's last stage, ε at its floor; `{curve_sub}/`), mean ± std over the finished "
+                  "seeds. These are training episodes of the curriculum's traffic, not the evaluation protocol of the "
+                  "tables.", ""]
+        for title, methods in groups:
+            for scenario in profile.scenarios if methods else []:
+                lines += [f"**{title}, {scenario}**", ""]
+                lines += end_of_training(root / curve_sub, scenario, methods, profile.rl_steps) + [""]
     lat = root / "figures" / "latent"
     if (lat / "latent_violin.png").is_file():
         lines += ["## Fig. 9: the latent space of the full-head VAE", "",

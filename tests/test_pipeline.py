@@ -160,3 +160,26 @@ def test_report_orders_the_methods_as_the_paper_and_this_run_rank_them():
     rows = side_by_side(summ, "intersection5", ["dqn_rec", "ours"], ["rule"], [10, 50], "crash_pct")
     assert rows[2] == "| dqn_rec | 26.7 ± 0.5 | 33.7 ± 1.7 | 10.0 ± 2.0 | not run yet |"
     assert rows[4].startswith("| rule | – | – | not run yet")
+
+
+def test_end_of_training_reads_the_last_stretch_of_finished_runs_only(tmp_path):
+    from evaluation.report import end_of_training
+
+    cols = ["step", "success", "crash", "timeout"]
+
+    def run(seed, rows, finished=True):
+        d = tmp_path / "roundabout" / "ours" / f"seed{seed}"
+        d.mkdir(parents=True)
+        with (d / "episodes.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(cols)
+            w.writerows(rows)
+        if finished:
+            (d / "policy.pt").write_bytes(b"x")
+
+    run(0, [[100, 0, 1, 0], [900, 1, 0, 0], [950, 0, 1, 0]])   # last 20 % of 1000: steps > 800 -> 50 % success
+    run(1, [[850, 1, 0, 0], [990, 1, 0, 0]])                   # 100 % success
+    run(2, [[900, 0, 0, 1]], finished=False)                   # still training: left out
+    rows = end_of_training(tmp_path, "roundabout", ["ours", "dqn_rec"], 1000)
+    assert rows[2] == "| ours | 2 | 4 | 75.0 ± 25.0 | 25.0 ± 25.0 | 0.0 ± 0.0 |"
+    assert rows[3] == "| dqn_rec | 0 | – | not run yet | not run yet | not run yet |"
