@@ -558,6 +558,9 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
 # --------------------------------------------------------------------------------------
 
 
+CURVE_BINS = 25  # ~2 k decisions a bin: a handful of episodes per seed, so a rate is readable
+
+
 def finish(profile: Profile, root: Path) -> dict:
     """Learning curves of every figure, then the report; only from finished files."""
     from evaluation.curves import make_curves
@@ -574,7 +577,7 @@ def finish(profile: Profile, root: Path) -> dict:
             for sub in dict.fromkeys([curve_sub, "rl"] if name == "state_of_the_art" else [curve_sub]):
                 try:
                     res = make_curves(root / sub, fig_dir / f"{name}_{metric}.png", metric, methods=methods,
-                                      seed_lines=True, finished_only=True)
+                                      seed_lines=True, finished_only=True, bins=CURVE_BINS)
                 except FileNotFoundError:
                     continue
                 out["figures"].setdefault(name, []).extend(res["pngs"])
