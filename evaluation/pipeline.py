@@ -118,15 +118,18 @@ PROFILES = {
         ablation_methods=list(_HEAD_ABLATION), fractions={"half": 0.5, "quarter": 0.25},
         scenarios=["roundabout", "intersection5"], seeds=[0, 1, 2], rl_steps=45_000, curriculum=list(_CURRICULUM),
         num_envs=1, jobs=3, eval_runs=3, eval_episodes=30, rl_config="training/configs/cpu_drive.yaml",
-        method_overrides={m: {"train_every": 4} for m in PIXEL_METHODS},
+        method_overrides={m: {"train_every": 4, "batch_size": 32} for m in PIXEL_METHODS},
         description=(
             "The paper's protocol cut to about a working day on a 2-core CPU: a 20 k-frame dataset and the CPU VAE "
             "(ResNet-18 at 1/4 width, 8 epochs); 45 k decisions per agent (0.5 s each, 6.25 h simulated) for every "
             "method with the CPU driving recipe (training/configs/cpu_drive.yaml: speed control, headway term); 3 "
             "seeds; the curves' agents are the tables' agents (speed control; the paper's charts use full control); "
-            "the pixel methods (dqn_cnn_e2e, sac_ae, curl) take one gradient step per 4 decisions instead of one per "
-            "decision (their CNN update is 87-95 % of their step: at one per decision their 18 runs alone cost "
-            "~8 h here); tables of 3 runs x 30 episodes (the paper: x 100), run i = the agent of training seed i.")),
+            "the pixel methods (dqn_cnn_e2e, sac_ae, curl) train on the Nature-DQN schedule, one gradient step on 32 "
+            "transitions per 4 decisions, instead of one on 64 per decision (their CNN update is 87-95 % of their "
+            "step; dqn_cnn_e2e ran at 8-9 decisions/s with 64 per 4 decisions beside three other jobs, about 1.5 h "
+            "an agent, and a batch of 32 costs a third to a half of one of 64): 8 sampled transitions per stored one "
+            "against the frozen-VAE methods' 64; tables of 3 runs x 30 episodes (the paper: x 100), run i = the "
+            "agent of training seed i.")),
     "paper": Profile(
         name="paper", frames=200_000, vae_profile="paper", vae_max_steps=0, table_methods=list(_TABLE_METHODS),
         ablation_methods=list(_HEAD_ABLATION), fractions={"half": 0.5, "quarter": 0.25},

@@ -33,6 +33,7 @@ def test_cpu_profile_plan_covers_every_experiment_in_a_useful_order(tmp_path):
             cfg = u.args["config"]
             assert cfg["total_steps"] == prof.rl_steps and cfg["control"] == "speed"
             assert cfg.get("train_every") == (4 if cfg["method"] in PIXEL_METHODS else None)
+            assert cfg.get("batch_size") == (32 if cfg["method"] in PIXEL_METHODS else None)
     ev = by["eval/intersection5/ours"]
     assert ev.deps == [f"rl/intersection5/ours/seed{s}" for s in prof.seeds] and ev.args["episodes"] == prof.eval_episodes
     assert by["eval/roundabout/rule"].deps == []
