@@ -59,10 +59,13 @@ rl_config: training/configs/cpu_drive.yaml
 method_overrides:
   dqn_cnn_e2e:
     train_every: 4
+    batch_size: 32
   sac_ae:
     train_every: 4
+    batch_size: 32
   curl:
     train_every: 4
+    batch_size: 32
 dataset: {}
 vae_overrides: {}
 rl_overrides: {}
@@ -73,7 +76,10 @@ description: 'The paper''s protocol cut to about a working day on a 2-core CPU: 
   per agent (0.5 s each, 6.25 h simulated) for every method with the CPU driving recipe
   (training/configs/cpu_drive.yaml: speed control, headway term); 3 seeds; the curves''
   agents are the tables'' agents (speed control; the paper''s charts use full control);
-  the pixel methods (dqn_cnn_e2e, sac_ae, curl) take one gradient step per 4 decisions
-  instead of one per decision (their CNN update is 87-95 % of their step: at one per
-  decision their 18 runs alone cost ~8 h here); tables of 3 runs x 30 episodes (the
-  paper: x 100), run i = the agent of training seed i.'
+  the pixel methods (dqn_cnn_e2e, sac_ae, curl) train on the Nature-DQN schedule,
+  one gradient step on 32 transitions per 4 decisions, instead of one on 64 per decision
+  (their CNN update is 87-95 % of their step; dqn_cnn_e2e ran at 8-9 decisions/s with
+  64 per 4 decisions beside three other jobs, about 1.5 h an agent, and a batch of
+  32 costs a third to a half of one of 64): 8 sampled transitions per stored one against
+  the frozen-VAE methods'' 64; tables of 3 runs x 30 episodes (the paper: x 100),
+  run i = the agent of training seed i.'
