@@ -58,8 +58,9 @@ ALLOWED_HEADS = ({"rec"}, {"rec", "plan"}, {"rec", "pred"}, {"rec", "plan", "pre
 POOLS = ("avg", "flatten")
 """How the encoder turns its last feature map into the vector fc_mu / fc_logvar read (see Encoder)."""
 DECODER_STARTS = (32, 16, 8)
-DECODERS = ("resnet", "broadcast")
 """Strides of the first decoder map the latent's linear layer may write (see Decoder)."""
+DECODERS = ("resnet", "broadcast")
+"""Decoder kinds: the mirrored ResNet-18 (Decoder, the paper) or the spatial-broadcast one (BroadcastDecoder)."""
 
 
 def check_heads(heads) -> tuple[str, ...]:
@@ -257,6 +258,7 @@ class MultiHeadVAE(nn.Module):
         if decoder not in DECODERS:
             raise ValueError(f"decoder must be one of {DECODERS}, got {decoder!r}")
         self.encoder = Encoder(in_channels, latent_dim, channels, height, width, pool=pool)
+
         def make(h):
             if decoder == "broadcast":
                 return BroadcastDecoder(HEAD_CHANNELS[h], latent_dim, channels, height, width)
