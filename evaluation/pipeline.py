@@ -170,6 +170,16 @@ def _threads(profile: Profile) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, profile.jobs)) if profile.jobs > 1 else 0
 
 
+def curve_dir(profile: Profile) -> str:
+    """Folder (under the root) of the curves' agents: ``rl`` when they are the tables' agents, else ``rl_<control>``."""
+    return "rl" if profile.curve_control == profile.control else f"rl_{profile.curve_control}"
+
+
+def dataset_size_methods(profile: Profile) -> list[str]:
+    """The dataset-size figure's rows: dqn_rec and ours on the full data, ours on each share (none without shares)."""
+    return (["dqn_rec", "ours"] + [f"ours_{n}" for n in profile.fractions]) if profile.fractions else []
+
+
 def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
     """Every unit of `profile` in the order they are started when ready (tables' agents first)."""
     from training.methods import METHODS, vae_heads
@@ -222,7 +232,7 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
                      "out": str(root / sub / scenario / label / f"seed{seed}")}, deps=deps)
 
     table_rl, curve_rl = [], []
-    curve_sub = "rl" if profile.curve_control == profile.control else f"rl_{profile.curve_control}"
+    curve_sub = curve_dir(profile)
     for seed in profile.seeds:  # seed-major: every method gets its first seed before any gets its second
         for scenario in profile.scenarios:
             for m in profile.table_methods:
@@ -571,8 +581,8 @@ def finish(profile: Profile, root: Path) -> dict:
     out: dict = {"root": str(root), "figures": {}}
     fig_dir = root / "figures"
     groups = {"head_ablation": profile.ablation_methods, "state_of_the_art": profile.table_methods,
-              "dataset_size": (["dqn_rec", "ours"] + [f"ours_{n}" for n in profile.fractions]) if profile.fractions else []}
-    curve_sub = "rl" if profile.curve_control == profile.control else f"rl_{profile.curve_control}"
+              "dataset_size": dataset_size_methods(profile)}
+    curve_sub = curve_dir(profile)
     for name, methods in groups.items():
         if not methods:
             continue

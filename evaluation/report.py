@@ -129,7 +129,7 @@ def stage_times(root: Path) -> list[str]:
 
 
 def write_report(profile, root) -> str:
-    from evaluation.pipeline import is_done, plan
+    from evaluation.pipeline import curve_dir, dataset_size_methods, is_done, plan
 
     root = Path(root)
     units = plan(profile, root)
@@ -187,10 +187,8 @@ def write_report(profile, root) -> str:
                   "`head_ablation_*` is the paper's Fig. 5 shape, `state_of_the_art_*` Fig. 6, `dataset_size_*` "
                   "Fig. 8. CSVs beside the PNGs.", ""]
         lines += [f"![{f.stem}](figures/{f.name})" for f in figs] + [""]
-    curve_sub = "rl" if profile.curve_control == profile.control else f"rl_{profile.curve_control}"
-    groups = [("head ablation (Fig. 5)", profile.ablation_methods),
-              ("dataset size (Fig. 8)", (["dqn_rec", "ours"] + [f"ours_{n}" for n in profile.fractions])
-               if profile.fractions else [])]
+    curve_sub = curve_dir(profile)
+    groups = [("head ablation (Fig. 5)", profile.ablation_methods), ("dataset size (Fig. 8)", dataset_size_methods(profile))]
     if any(methods for _, methods in groups) and (root / curve_sub).is_dir():
         lines += ["## The curves' last stretch in numbers", "",
                   f"Training episodes that ended in the last 20 % of each agent's {profile.rl_steps:,} decisions "
