@@ -271,20 +271,24 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
                                                 "aggressive": profile.aggressive.get(scenario, 0.2),
                                                 "out": str(folder), "generalise": kind == "generalise"},
                               deps=deps, slots=max(1, profile.workers)))
-    # then the curves' frozen-VAE agents (whole figures early), the pixel methods' agents last
+    # then the curves' frozen-VAE agents (whole figures early) and the recordings (one unit per row, so those of the
+    # frozen-VAE agents come before the pixel methods' agents have trained), the pixel methods' agents last
     pixel = lambda u: u.args["config"]["method"] in PIXEL_METHODS  # noqa: E731
-    units += [u for u in curve_rl if not pixel(u)] + [u for u in table_rl if pixel(u)] + [u for u in curve_rl if pixel(u)]
+    units += [u for u in curve_rl if not pixel(u)]
     if profile.record:
         for scenario in profile.scenarios:
-            pols = [str(root / "rl" / scenario / m / f"seed{profile.seeds[0]}" / "policy.pt") for m in profile.table_methods]
-            units.append(Unit(f"record/{scenario}", "evaluate",
-                              {"policies": pols, "label": None, "scenario": scenario, "runs": 1,
-                               "episodes": profile.record, "vehicles": [max(profile.eval_vehicles)],
-                               "control": profile.control, "device": device, "workers": 1, "seeds_as_runs": False,
-                               "env": ev_env,
-                               "aggressive": profile.aggressive.get(scenario, 0.2), "record": profile.record,
-                               "out": str(root / "eval" / f"recordings_{scenario}"), "generalise": False},
-                              deps=[f"rl/{scenario}/{m}/seed{profile.seeds[0]}" for m in profile.table_methods]))
+            rows = [(r, r, []) for r in profile.references]
+            rows += [(m, str(root / "rl" / scenario / m / f"seed{profile.seeds[0]}" / "policy.pt"),
+                      [f"rl/{scenario}/{m}/seed{profile.seeds[0]}"]) for m in profile.table_methods]
+            for label, pol, deps in rows:
+                units.append(Unit(f"record/{scenario}/{label}", "evaluate",
+                                  {"policies": [pol], "label": label, "scenario": scenario, "runs": 1,
+                                   "episodes": profile.record, "vehicles": [max(profile.eval_vehicles)],
+                                   "control": profile.control, "device": device, "workers": 1, "seeds_as_runs": False,
+                                   "env": ev_env, "aggressive": profile.aggressive.get(scenario, 0.2),
+                                   "record": profile.record, "out": str(root / "eval" / f"recordings_{scenario}"),
+                                   "generalise": False}, deps=deps))
+    units += [u for u in table_rl if pixel(u)] + [u for u in curve_rl if pixel(u)]
     return units
 
 

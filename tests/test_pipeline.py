@@ -43,6 +43,13 @@ def test_cpu_profile_plan_covers_every_experiment_in_a_useful_order(tmp_path):
     assert max(keys.index(f"rl/{sc}/{m}/seed{s}") for sc in prof.scenarios for m in ("ours", "dqn_rec")
                for s in prof.seeds) < first_eval < first_pixel
     assert max(keys.index(k) for k in keys if "/ours_quarter/seed" in k or "/dqn_rec_pred/seed" in k) < first_pixel
+    # one recording unit per row, each needing only its own seed-0 agent: the frozen-VAE ones before the pixel agents
+    for sc in prof.scenarios:
+        for r in prof.references + prof.table_methods:
+            rec = by[f"record/{sc}/{r}"]
+            assert rec.deps == ([] if r in prof.references else [f"rl/{sc}/{r}/seed{prof.seeds[0]}"])
+            assert rec.args["label"] == r and rec.args["out"].endswith(f"recordings_{sc}") and rec.args["record"] == 1
+        assert keys.index(f"record/{sc}/ours") < first_pixel
 
 
 def test_profiles_survive_their_yaml_and_bad_methods_are_named(tmp_path):
