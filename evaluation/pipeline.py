@@ -563,6 +563,11 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
             except subprocess.TimeoutExpired:
                 proc.kill()
             fh.close()
+        if sys.exc_info()[0] is not None:  # stopped: still redraw the figures and the report from what is done
+            try:
+                finish(profile, root)
+            except Exception as e:  # noqa: BLE001 - never hide why the run stopped
+                _say(f"figures and report not rewritten: {e}")
     outputs = finish(profile, root)
     outputs.update({"units": len(every), "done": len(done), "ran": len(ran), "failed": sorted(failed),
                     "wall_s_this_run": round(time.time() - t_all, 1)})

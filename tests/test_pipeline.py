@@ -127,7 +127,8 @@ def test_a_unit_runs_once_at_a_time_and_a_dead_holders_lock_is_taken_over(tmp_pa
 
 
 def test_a_stopped_pipeline_stops_its_children(tmp_path):
-    """SIGTERM to the scheduler ends the unit processes it started (they resume from their checkpoints later)."""
+    """SIGTERM to the scheduler ends the unit processes it started (they resume from their checkpoints later) and
+    still rewrites the report."""
     import os
     import signal
     import subprocess
@@ -156,6 +157,7 @@ def test_a_stopped_pipeline_stops_its_children(tmp_path):
     with pytest.raises(ProcessLookupError):
         os.kill(child, 0)
     assert not lock.exists()
+    assert (root / "README.md").is_file()  # the report is rewritten from what was done, stopped or not
 
 
 def test_report_orders_the_methods_as_the_paper_and_this_run_rank_them():
