@@ -111,6 +111,23 @@ def end_of_training(runs_dir: Path, scenario: str, methods, total_steps: int, sh
     return out
 
 
+def recording_rows(root: Path) -> list[str]:
+    """Markdown rows: every recorded episode under ``eval/recordings_<scenario>/`` with its outcome and its GIF."""
+    out = []
+    for folder in sorted(root.glob("eval/recordings_*")):
+        for r in read_csv(folder / "episodes.csv"):
+            gif = folder / "gifs" / f"{r['method']}_{r['vehicles']}veh_run{r['run']}_ep{r['episode']}.gif"
+            if not gif.is_file():
+                continue
+            outcome = next((k for k in ("success", "crash", "off_road", "timeout", "ego_removed") if int(r[k])), "none")
+            red = " (passed a red light)" if int(r["red_light"]) else ""
+            rel = gif.relative_to(root).as_posix()
+            out.append(f"| {folder.name.removeprefix('recordings_')} | {r['method']} | {outcome}{red} | "
+                       f"{float(r['length_s']):.1f} | {float(r['progress_m']):.0f} | [{gif.name}]({rel}) |")
+    return ["| scenario | method | outcome | length (s) | arc length along the route at the end (m) | recording |",
+            "|---|---|---|---|---|---|"] + out if out else []
+
+
 def stage_times(root: Path) -> list[str]:
     rows = read_csv(root / "units.csv")
     stages: dict = {}
@@ -204,10 +221,12 @@ def write_report(profile, root) -> str:
         lines += ["## Fig. 9: the latent space of the full-head VAE", "",
                   "![violins](figures/latent/latent_violin.png)", "", "![traversals](figures/latent/latent_traversal.png)",
                   ""]
-    gifs = sorted(root.glob("eval/recordings_*/gifs/*.gif"))
-    if gifs:
-        lines += ["## Recordings (seed 0 agents, 100 vehicles)", ""]
-        lines += [f"- [{g.relative_to(root).as_posix()}]({g.relative_to(root).as_posix()})" for g in gifs] + [""]
+    recordings = recording_rows(root)
+    if recordings:
+        lines += ["## Recordings (seed 0 agents, 100 vehicles)", "",
+                  "One episode per row on the first evaluation seed (the same traffic for every row): the BEV, the "
+                  "VAE's decoded heads where the method has them, speed, action, reward and the hazard signal.", ""]
+        lines += recordings + [""]
     from sumo_bev.atomic import replacing
 
     path = root / "README.md"

@@ -193,3 +193,27 @@ def test_end_of_training_reads_the_last_stretch_of_finished_runs_only(tmp_path):
     rows = end_of_training(tmp_path, "roundabout", ["ours", "dqn_rec"], 1000)
     assert rows[2] == "| ours | 2 | 4 | 75.0 ± 25.0 | 25.0 ± 25.0 | 0.0 ± 0.0 |"
     assert rows[3] == "| dqn_rec | 0 | – | not run yet | not run yet | not run yet |"
+
+
+def test_recording_rows_give_each_recorded_episode_its_outcome_and_link(tmp_path):
+    from evaluation.evaluate import EPISODE_COLUMNS
+    from evaluation.report import recording_rows
+
+    folder = tmp_path / "eval" / "recordings_roundabout"
+    (folder / "gifs").mkdir(parents=True)
+    base = {c: 0 for c in EPISODE_COLUMNS}
+    rows = [{**base, "method": "ours", "vehicles": 100, "timeout": 1, "length_s": 100.0, "progress_m": 351.4},
+            {**base, "method": "rule", "vehicles": 100, "success": 1, "red_light": 1, "length_s": 33.0},
+            {**base, "method": "curl", "vehicles": 100, "crash": 1}]  # no GIF (not recorded): left out
+    with (folder / "episodes.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, EPISODE_COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+    for m in ("ours", "rule"):
+        (folder / "gifs" / f"{m}_100veh_run0_ep0.gif").write_bytes(b"GIF89a")
+    out = recording_rows(tmp_path)
+    assert len(out) == 4
+    assert out[2] == ("| roundabout | ours | timeout | 100.0 | 351 | "
+                      "[ours_100veh_run0_ep0.gif](eval/recordings_roundabout/gifs/ours_100veh_run0_ep0.gif) |")
+    assert out[3].startswith("| roundabout | rule | success (passed a red light) | 33.0 | 0 |")
+    assert recording_rows(tmp_path / "nothing") == []
