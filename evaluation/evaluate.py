@@ -253,8 +253,7 @@ class UnitRunner:
             row.update(method=pol.label, vehicles=task["vehicles"], run=task["run"], episode=k)
             rows.append(row)
             if recorder is not None:
-                name = f"{_safe(pol.label)}_{task['vehicles']}veh_run{task['run']}_ep{k}.gif"
-                gifs.append(recorder.save(Path(task["out"]) / "gifs" / name))
+                gifs.append(recorder.save(Path(task["out"]) / "gifs" / gif_name(pol.label, task["vehicles"], task["run"], k)))
             if on_episode is not None:
                 on_episode(row)
         return {"key": (pol.label, task["vehicles"], task["run"]), "rows": rows, "gifs": gifs}
@@ -268,6 +267,11 @@ class UnitRunner:
 
 def _safe(s: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in str(s))
+
+
+def gif_name(label: str, vehicles, run, episode) -> str:
+    """File name (under ``OUT/gifs/``) of a recorded episode."""
+    return f"{_safe(label)}_{vehicles}veh_run{run}_ep{episode}.gif"
 
 
 def run_episode(env, policy, seed: int, vehicles: int, aggressive: float, on_reset=None, recorder=None) -> dict:

@@ -260,12 +260,16 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
     targets = [(sc, sc, "eval") for sc in profile.scenarios]
     if profile.generalise and "intersection5" in profile.scenarios:
         targets.append(("intersection5", "intersection4", "generalise"))
+
+    def table_rows(trained_on: str) -> list[tuple[str, list[str], list[str]]]:
+        """(label, policies, units they need) of every table row: references, then one policy per seed of a method."""
+        rows = [(r, [r], []) for r in profile.references]
+        return rows + [(m, [str(root / "rl" / trained_on / m / f"seed{s}" / "policy.pt") for s in profile.seeds],
+                        [f"rl/{trained_on}/{m}/seed{s}" for s in profile.seeds]) for m in profile.table_methods]
+
     for trained_on, scenario, kind in targets:
         folder = root / "eval" / ("generalise" if kind == "generalise" else scenario)
-        rows = [(r, [r], []) for r in profile.references]
-        rows += [(m, [str(root / "rl" / trained_on / m / f"seed{s}" / "policy.pt") for s in profile.seeds],
-                  [f"rl/{trained_on}/{m}/seed{s}" for s in profile.seeds]) for m in profile.table_methods]
-        for label, pols, deps in rows:
+        for label, pols, deps in table_rows(trained_on):
             key = f"{kind}/{scenario}/{label}"
             units.append(Unit(key, "evaluate", {**ev_common, "policies": pols, "label": label, "scenario": scenario,
                                                 "aggressive": profile.aggressive.get(scenario, 0.2),
@@ -277,17 +281,14 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
     units += [u for u in curve_rl if not pixel(u)]
     if profile.record:
         for scenario in profile.scenarios:
-            rows = [(r, r, []) for r in profile.references]
-            rows += [(m, str(root / "rl" / scenario / m / f"seed{profile.seeds[0]}" / "policy.pt"),
-                      [f"rl/{scenario}/{m}/seed{profile.seeds[0]}"]) for m in profile.table_methods]
-            for label, pol, deps in rows:
+            for label, pols, deps in table_rows(scenario):  # the first seed's agent of each row
                 units.append(Unit(f"record/{scenario}/{label}", "evaluate",
-                                  {"policies": [pol], "label": label, "scenario": scenario, "runs": 1,
+                                  {"policies": pols[:1], "label": label, "scenario": scenario, "runs": 1,
                                    "episodes": profile.record, "vehicles": [max(profile.eval_vehicles)],
                                    "control": profile.control, "device": device, "workers": 1, "seeds_as_runs": False,
                                    "env": ev_env, "aggressive": profile.aggressive.get(scenario, 0.2),
                                    "record": profile.record, "out": str(root / "eval" / f"recordings_{scenario}"),
-                                   "generalise": False}, deps=deps))
+                                   "generalise": False}, deps=deps[:1]))
     units += [u for u in table_rl if pixel(u)] + [u for u in curve_rl if pixel(u)]
     return units
 
@@ -563,12 +564,13 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
             except subprocess.TimeoutExpired:
                 proc.kill()
             fh.close()
-        if sys.exc_info()[0] is not None:  # stopped: still redraw the figures and the report from what is done
-            try:
-                finish(profile, root)
-            except Exception as e:  # noqa: BLE001 - never hide why the run stopped
-                _say(f"figures and report not rewritten: {e}")
-    outputs = finish(profile, root)
+        stopped = sys.exc_info()[0] is not None
+        try:  # stopped or not: the figures and the report from what is done
+            outputs = finish(profile, root)
+        except Exception as e:  # noqa: BLE001 - a stopped run reports why it stopped, not this
+            if not stopped:
+                raise
+            _say(f"figures and report not rewritten: {e}")
     outputs.update({"units": len(every), "done": len(done), "ran": len(ran), "failed": sorted(failed),
                     "wall_s_this_run": round(time.time() - t_all, 1)})
     (root / "outputs.json").write_text(json.dumps(outputs, indent=1, default=str))

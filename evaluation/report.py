@@ -113,10 +113,12 @@ def end_of_training(runs_dir: Path, scenario: str, methods, total_steps: int, sh
 
 def recording_rows(root: Path) -> list[str]:
     """Markdown rows: every recorded episode under ``eval/recordings_<scenario>/`` with its outcome and its GIF."""
+    from evaluation.evaluate import gif_name
+
     out = []
     for folder in sorted(root.glob("eval/recordings_*")):
         for r in read_csv(folder / "episodes.csv"):
-            gif = folder / "gifs" / f"{r['method']}_{r['vehicles']}veh_run{r['run']}_ep{r['episode']}.gif"
+            gif = folder / "gifs" / gif_name(r["method"], r["vehicles"], r["run"], r["episode"])
             if not gif.is_file():
                 continue
             outcome = next((k for k in ("success", "crash", "off_road", "timeout", "ego_removed") if int(r[k])), "none")
