@@ -443,10 +443,17 @@ def _say(msg: str):
 UNIT_COLUMNS = ["unit", "stage", "status", "start", "wall_s", "log"]
 
 
-def _write_units(path: Path, rows: dict):
+def _record_unit(path: Path, row: dict):
+    """Set ``row`` (one unit's timing) in ``path`` (units.csv), keeping the other units' rows: read, change and
+    replace under an exclusive lock, so that pipelines sharing a root do not drop each other's rows."""
+    import fcntl
+
     from sumo_bev.csvio import write_csv_atomic
 
-    write_csv_atomic(path, UNIT_COLUMNS, sorted(rows.values(), key=lambda r: r["start"]))
+    with open(path.with_name(path.name + ".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        rows = {**_read_units(path), row["unit"]: row}
+        write_csv_atomic(path, UNIT_COLUMNS, sorted(rows.values(), key=lambda r: r["start"]))
 
 
 def _read_units(path: Path) -> dict:
@@ -475,7 +482,6 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
     done = {u.key for u in every if is_done(u)}
     failed: set[str] = set()
     timing_path = root / "units.csv"
-    timing = _read_units(timing_path)
     (root / "logs").mkdir(exist_ok=True)
     todo = [u for u in units if u.key not in done]
     writers: dict[str, list[Unit]] = {}  # evaluation folder -> the units that write it
@@ -523,9 +529,9 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
                         status = "failed"
                         _say(f"FAILED {u.key}: {e}")
                     (done if status == "done" else failed).add(u.key)
-                    timing[u.key] = {"unit": u.key, "stage": u.stage, "status": status, "start": round(start, 1),
-                                     "wall_s": round(time.time() - start, 1), "log": ""}
-                    _write_units(timing_path, timing)
+                    _record_unit(timing_path, {"unit": u.key, "stage": u.stage, "status": status,
+                                               "start": round(start, 1), "wall_s": round(time.time() - start, 1),
+                                               "log": ""})
                     continue
                 cmd = [sys.executable, "-m", "evaluation.pipeline", "--root", str(root), "--device", device, "--unit", u.key]
                 fh = log.open("a")
@@ -550,9 +556,9 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
                 del running[key]
                 ok = proc.returncode == 0 and is_done(by_key[key])
                 (done if ok else failed).add(key)
-                timing[key] = {"unit": key, "stage": by_key[key].stage, "status": "done" if ok else "failed",
-                               "start": round(start, 1), "wall_s": round(time.time() - start, 1), "log": str(log)}
-                _write_units(timing_path, timing)
+                _record_unit(timing_path, {"unit": key, "stage": by_key[key].stage,
+                                           "status": "done" if ok else "failed", "start": round(start, 1),
+                                           "wall_s": round(time.time() - start, 1), "log": str(log)})
                 _say(f"{'done' if ok else 'FAILED'} {key} in {time.time() - start:.0f} s"
                      + ("" if ok else f" (rc {proc.returncode}; see {log})"))
     finally:  # stopped (Ctrl-C, SIGTERM) or crashed: stop the children too; they resume from their checkpoints

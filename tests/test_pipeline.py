@@ -217,3 +217,33 @@ def test_recording_rows_give_each_recorded_episode_its_outcome_and_link(tmp_path
                       "[ours_100veh_run0_ep0.gif](eval/recordings_roundabout/gifs/ours_100veh_run0_ep0.gif) |")
     assert out[3].startswith("| roundabout | rule | success (passed a red light) | 33.0 | 0 |")
     assert recording_rows(tmp_path / "nothing") == []
+
+
+def _record_many(path: str, who: str, n: int):
+    from evaluation.pipeline import _record_unit
+
+    for i in range(n):
+        _record_unit(Path(path), {"unit": f"rl/{who}/{i}", "stage": "rl", "status": "done", "start": float(i),
+                                  "wall_s": 1.0, "log": ""})
+
+
+def test_pipelines_sharing_a_root_keep_each_others_rows_in_units_csv(tmp_path):
+    """Two schedulers on one root (the run resumed beside a second one) each record their units: no row is lost,
+    and a unit recorded again replaces its row."""
+    import multiprocessing as mp
+
+    from evaluation.pipeline import _read_units, _record_unit
+
+    path = tmp_path / "units.csv"
+    ctx = mp.get_context("fork")
+    procs = [ctx.Process(target=_record_many, args=(str(path), who, 40)) for who in ("a", "b")]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+        assert p.exitcode == 0
+    rows = _read_units(path)
+    assert len(rows) == 80 and {k.split("/")[1] for k in rows} == {"a", "b"}
+    _record_unit(path, {"unit": "rl/a/3", "stage": "rl", "status": "failed", "start": 3.0, "wall_s": 9.0, "log": "x"})
+    rows = _read_units(path)
+    assert len(rows) == 80 and rows["rl/a/3"]["status"] == "failed" and rows["rl/b/3"]["status"] == "done"

@@ -37,13 +37,13 @@ def _frames(n: int, seed: int) -> np.ndarray:
     return f
 
 
-def _bandit_replay(seed: int = 0) -> PixelReplay:
-    """60 transitions of a bandit (gamma 0 in the agents below): action 2 pays 1, the others 0."""
+def _bandit_replay(seed: int = 0, pay: float = 1.0) -> PixelReplay:
+    """60 transitions of a bandit (gamma 0 in the agents below): action 2 pays ``pay``, the others 0."""
     frames = _frames(61, seed)
     replay = PixelReplay(128, OBS)
     for t in range(60):
         act = np.array([t % 3])
-        replay.add(frames[t:t + 1], act, (act == 2).astype(np.float32), frames[t + 1:t + 2], np.array([False]),
+        replay.add(frames[t:t + 1], act, pay * (act == 2).astype(np.float32), frames[t + 1:t + 2], np.array([False]),
                    env=[0], ended=[t % 10 == 9])
     return replay
 
@@ -213,6 +213,25 @@ def test_losses_fall_it_learns_a_bandit_and_save_load_resume_are_exact(method, a
     assert not all(torch.equal(x, y) for x, y in zip(_params(a), _params(fresh)))  # the check above can fail
 
 
+@pytest.mark.timeout(120)
+def test_alpha_is_in_the_env_reward_units_so_scaled_rewards_still_steer_the_policy():
+    """The loop stores rewards x reward_scale; α is in unscaled units. The bandit pays 1 (env units) = 0.01 in the
+    replay: with reward_scale 0.01 the agent's α is 0.001 and π learns the paying arm as on unscaled rewards;
+    with α = 0.1 applied to the scaled rewards (reward_scale left at 1) π stays near uniform (softmax(0.01 / 0.1))."""
+    probs = {}
+    for scale in (0.01, 1.0):
+        torch.manual_seed(0)
+        rng = np.random.default_rng(0)
+        a = _agent("sac_ae", reward_scale=scale)
+        assert a.exploration(0) == pytest.approx(0.1) and float(a.alpha.detach()) == pytest.approx(0.1 * scale)
+        replay = _bandit_replay(pay=0.01)
+        logs = [a.update(replay, rng) for _ in range(240)]
+        assert all(d["alpha"] == pytest.approx(a.exploration(0), rel=0.2) for d in logs if "alpha" in d)  # env units
+        probs[scale] = a.probs(_frames(6, 7))
+    assert (probs[0.01].argmax(1) == 2).all() and probs[0.01][:, 2].min() > 0.8, probs[0.01]
+    assert probs[1.0].max() < 0.5, probs[1.0]  # the failure the scaling removes
+
+
 # --------------------------------------------------------------------------------------
 # the training loop and evaluation (real SUMO)
 # --------------------------------------------------------------------------------------
@@ -247,3 +266,12 @@ def test_sac_methods_train_through_the_loop_resume_and_evaluation_loads_them(met
     learnt = [r for r in rows if int(r["step"]) > cfg.learning_starts]
     assert len(learnt) >= 3 and all(np.isfinite(float(r["td_loss"])) for r in learnt)
     assert all(0 < float(r["epsilon"]) < 10 for r in rows)  # the temperature alpha, logged as 'epsilon'
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(out / "tb"))
+    ea.Reload()
+    aux = {"sac_ae": "rec_loss", "curl": "curl_loss"}[method]
+    tags = set(ea.Tags()["scalars"])
+    for k in ("td_loss", "q_mean", "actor_loss", "entropy", "alpha", aux):  # every loss of the agent reaches TB
+        assert f"train/{k}" in tags, sorted(tags)
+    assert len(ea.Scalars("train/entropy")) >= 3

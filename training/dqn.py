@@ -389,7 +389,9 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
             obs = next_obs
             c3 = clock()
             if step >= cfg.learning_starts and buffer.size >= cfg.batch_size:
-                last = agent.update(buffer, rng) or last  # the agent's own gradient / target schedule
+                # the agent's own gradient / target schedule; each loss keeps its latest value (SAC's actor
+                # and alpha losses come every 2nd gradient step)
+                last = {**last, **(agent.update(buffer, rng) or {})}
             c4 = clock()
             times["act"] += c1 - c0
             times["env_and_encode"] += c2 - c1
@@ -403,11 +405,10 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                        "stage": curriculum.stage, "vehicles": curriculum.vehicles, "steps_per_s": round(sps, 1),
                        "episodes": episodes}
                 tr_log.write(row)
-                for k in ("td_loss", "q_mean", "epsilon", "steps_per_s"):
+                for k in ("epsilon", "steps_per_s"):
                     tb.add_scalar(f"train/{k}", row[k], step)
-                for k, v in last.items():  # the agent's other losses (SAC: actor, alpha, entropy, rec/curl)
-                    if k not in row:
-                        tb.add_scalar(f"train/{k}", v, step)
+                for k, v in last.items():  # td_loss, q_mean and the agent's other losses (SAC: actor, alpha, entropy, rec/curl)
+                    tb.add_scalar(f"train/{k}", v, step)
                 next_log += cfg.log_every
             if step >= next_ck:
                 checkpoint()

@@ -36,10 +36,21 @@ frame stack: the BEV's channels already carry the route and the predicted motion
 encoder (not only its conv layers) shared by actor and critic, and CURL's encoder stepped once
 per contrastive update (its reference code steps it twice, through two optimisers).
 
+**α is in the env's reward units** (per decision, before ``reward_scale``): the agent learns on
+rewards × ``reward_scale`` (DQNConfig, 0.01 by default), so its internal temperature is
+α · ``reward_scale`` — the same policies as SAC on unscaled rewards with temperature α. The papers'
+α₀ = 0.1 is for DeepMind-Control rewards of 0..1 per env step (up to about 8 per agent step with action
+repeat); this env pays about -0.5..+5 per decision (time term, speed term at 10 m/s), so 0.1 has the
+same weight here. Applied to the scaled rewards unchanged (the first published CPU agents), α₀ = 0.1
+outweighed the scaled reward (-0.005..+0.05 per decision) and could not come down: Adam moves log α by
+about ``alpha_lr`` per update, about 0.56 over a 45 k-decision run with one actor update per 8
+decisions, so α ended at 0.060 in both runs, π stayed uniform (entropy 1.098 = log 3 on dataset frames),
+and the agents never once reached the goal in training (0 of 238 / 231 episodes on the roundabout).
+
 Run-level settings come from :class:`training.dqn.DQNConfig` (gamma, batch_size, train_every,
 learning_starts, reward_scale, buffer_size); the DQN-only ones (lr, hidden, double_dqn,
-target_update, eps_*) are not used. ``exploration()`` is the current α (logged in the
-'epsilon' column).
+target_update, eps_*) are not used. ``exploration()`` is the current α in reward units (logged in
+the 'epsilon' column).
 """
 from __future__ import annotations
 
@@ -124,7 +135,8 @@ class SACConfig:
     alpha_beta: float = 0.5
     """Adam β₁ of log α (SAC-AE: 0.5)."""
     init_alpha: float = 0.1
-    """Initial temperature α."""
+    """Initial temperature α, in the env's reward units per decision (the agent's own is α × reward_scale;
+    module docstring)."""
     target_entropy_ratio: float = 0.5
     """Target entropy = ratio · log(n_actions) (Christodoulou: 0.98, too close to uniform for 3 actions; see the
     module docstring)."""
@@ -273,8 +285,12 @@ class SACAgent:
     """tanh on the encoder's output (SAC-AE: yes; CURL: no)."""
 
     def __init__(self, obs_shape, n_actions: int, sac: SACConfig | None = None, gamma: float = 0.99,
-                 batch_size: int = 64, train_every: int = 1, device: str | torch.device = "cpu"):
+                 batch_size: int = 64, train_every: int = 1, reward_scale: float = 1.0,
+                 device: str | torch.device = "cpu"):
+        """``reward_scale``: the factor the replay's rewards carry (DQNConfig.reward_scale); α is in the
+        unscaled units, so the agent's temperature is α × reward_scale."""
         self.device = torch.device(device)
+        self.reward_scale = float(reward_scale)
         self.obs_shape = tuple(int(d) for d in obs_shape)
         self.n_actions, self.gamma = int(n_actions), float(gamma)
         self.batch_size, self.train_every = int(batch_size), int(train_every)
@@ -287,7 +303,8 @@ class SACAgent:
         self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.policy = self.make_policy(self.encoder, self.actor, sac)
-        self.log_alpha = torch.tensor(math.log(sac.init_alpha), device=self.device, requires_grad=True)
+        self.log_alpha = torch.tensor(math.log(sac.init_alpha * self.reward_scale), device=self.device,
+                                      requires_grad=True)  # of the agent's α (scaled reward units)
         self.target_entropy = sac.target_entropy_ratio * math.log(self.n_actions)
         self.critic_opt = torch.optim.Adam([*self.encoder.parameters(), *self.critic.parameters()], lr=sac.critic_lr)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=sac.actor_lr)
@@ -315,11 +332,12 @@ class SACAgent:
     def from_config(cls, obs_shape, n_actions: int, cfg, device) -> "SACAgent":
         """The agent of a run of ``cfg`` (a DQNConfig: its ``sac`` section and run-level gamma, batch, schedule)."""
         return cls(obs_shape, n_actions, cfg.sac, gamma=cfg.gamma, batch_size=cfg.batch_size,
-                   train_every=cfg.train_every, device=device)
+                   train_every=cfg.train_every, reward_scale=cfg.reward_scale, device=device)
 
     # -- acting --------------------------------------------------------------------------
     @property
     def alpha(self) -> torch.Tensor:
+        """The agent's temperature, in the replay's (scaled) reward units."""
         return self.log_alpha.exp()
 
     def _obs(self, obs) -> torch.Tensor:
@@ -342,8 +360,8 @@ class SACAgent:
         return np.minimum((np.cumsum(p, axis=1) < u).sum(axis=1), self.n_actions - 1).astype(np.int64)
 
     def exploration(self, step: int) -> float:
-        """The temperature α (logged as 'epsilon')."""
-        return float(self.log_alpha.detach().exp())
+        """The temperature α in the env's reward units (logged as 'epsilon')."""
+        return float(self.log_alpha.detach().exp()) / self.reward_scale
 
     def observe(self, obs: np.ndarray) -> None:
         """Nothing to track: pixels are scaled by 1/255 inside the encoder."""
@@ -406,7 +424,7 @@ class SACAgent:
         alpha_loss.backward()
         self.alpha_opt.step()
         return {"actor_loss": float(actor_loss.detach()), "entropy": float(entropy.mean()),
-                "alpha": float(self.alpha.detach())}
+                "alpha": float(self.alpha.detach()) / self.reward_scale}
 
     def aux_step(self, batch: dict, obs: torch.Tensor, rng: np.random.Generator, step: int) -> dict:
         """The representation loss's gradient step (none in plain SAC)."""

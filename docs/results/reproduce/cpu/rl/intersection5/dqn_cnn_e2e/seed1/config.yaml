@@ -1,9 +1,9 @@
-scenario: roundabout
-method: curl
+scenario: intersection5
+method: dqn_cnn_e2e
 encoder: ''
 vae_dir: docs/results/reproduce/cpu/vae
 control: speed
-aggressive: 0.2
+aggressive: 0.5
 hazard_scale: null
 affordances:
 - free
@@ -12,7 +12,7 @@ affordances:
 - speed
 total_steps: 45000
 num_envs: 1
-seed: 0
+seed: 1
 lr: 0.00025
 gamma: 0.97
 hidden:

@@ -1,5 +1,5 @@
 scenario: roundabout
-method: sac_ae
+method: dqn_cnn_e2e
 encoder: ''
 vae_dir: docs/results/reproduce/cpu/vae
 control: speed
@@ -12,7 +12,7 @@ affordances:
 - speed
 total_steps: 45000
 num_envs: 1
-seed: 0
+seed: 1
 lr: 0.00025
 gamma: 0.97
 hidden:
