@@ -1,9 +1,9 @@
-scenario: intersection5
-method: dqn_cnn_e2e
+scenario: roundabout
+method: sac_ae
 encoder: ''
 vae_dir: docs/results/reproduce/cpu/vae
 control: speed
-aggressive: 0.5
+aggressive: 0.2
 hazard_scale: null
 affordances:
 - free
@@ -12,7 +12,7 @@ affordances:
 - speed
 total_steps: 45000
 num_envs: 1
-seed: 1
+seed: 0
 lr: 0.00025
 gamma: 0.97
 hidden:
