@@ -391,7 +391,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
             if step >= cfg.learning_starts and buffer.size >= cfg.batch_size:
                 # the agent's own gradient / target schedule; each loss keeps its latest value (SAC's actor
                 # and alpha losses come every 2nd gradient step)
-                last = {**last, **(agent.update(buffer, rng) or {})}
+                last.update(agent.update(buffer, rng) or {})
             c4 = clock()
             times["act"] += c1 - c0
             times["env_and_encode"] += c2 - c1
