@@ -440,27 +440,37 @@ def _say(msg: str):
     print(f"[pipeline {time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-UNIT_COLUMNS = ["unit", "stage", "status", "start", "wall_s", "log"]
+UNIT_COLUMNS = ["unit", "stage", "status", "start", "wall_s", "starts", "wall_s_all", "log"]
+"""units.csv: ``start`` (epoch s) and ``wall_s`` are the unit's last start; ``starts`` and ``wall_s_all`` count
+every start since it was last done (a unit stopped and resumed from its checkpoint: the run's whole cost)."""
 
 
 def _record_unit(path: Path, row: dict):
-    """Set ``row`` (one unit's timing) in ``path`` (units.csv), keeping the other units' rows: read, change and
-    replace under an exclusive lock, so that pipelines sharing a root do not drop each other's rows."""
+    """Set ``row`` (one unit's timing: unit, stage, status, start, wall_s, log) in ``path`` (units.csv), keeping
+    the other units' rows: read, change and replace under an exclusive lock, so that pipelines sharing a root do
+    not drop each other's rows. A unit whose earlier row is not ``done`` (stopped, failed) adds this start to it."""
     import fcntl
 
     from sumo_bev.csvio import write_csv_atomic
 
     with open(path.with_name(path.name + ".lock"), "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        rows = {**_read_units(path), row["unit"]: row}
+        rows = _read_units(path)
+        prev = rows.get(row["unit"])
+        go_on = prev is not None and prev["status"] != "done"
+        rows[row["unit"]] = {**row, "starts": prev["starts"] + 1 if go_on else 1,
+                             "wall_s_all": round(prev["wall_s_all"] + row["wall_s"] if go_on else row["wall_s"], 1)}
         write_csv_atomic(path, UNIT_COLUMNS, sorted(rows.values(), key=lambda r: r["start"]))
 
 
 def _read_units(path: Path) -> dict:
+    """units.csv as {unit: row}; rows written before ``starts`` / ``wall_s_all`` existed count one start."""
     if not path.is_file():
         return {}
     with path.open(newline="") as f:
-        return {r["unit"]: {**r, "start": float(r["start"]), "wall_s": float(r["wall_s"])} for r in csv.DictReader(f)}
+        return {r["unit"]: {**r, "start": float(r["start"]), "wall_s": float(r["wall_s"]),
+                            "starts": int(r.get("starts") or 1), "wall_s_all": float(r.get("wall_s_all") or r["wall_s"])}
+                for r in csv.DictReader(f)}
 
 
 def load_profile(path) -> Profile:
@@ -528,6 +538,11 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
                     except (ValueError, FileNotFoundError, RuntimeError) as e:
                         status = "failed"
                         _say(f"FAILED {u.key}: {e}")
+                    except BaseException:  # stopped (Ctrl-C, SIGTERM): the next run resumes it
+                        _record_unit(timing_path, {"unit": u.key, "stage": u.stage, "status": "stopped",
+                                                   "start": round(start, 1), "wall_s": round(time.time() - start, 1),
+                                                   "log": ""})
+                        raise
                     (done if status == "done" else failed).add(u.key)
                     _record_unit(timing_path, {"unit": u.key, "stage": u.stage, "status": status,
                                                "start": round(start, 1), "wall_s": round(time.time() - start, 1),
@@ -564,12 +579,15 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
     finally:  # stopped (Ctrl-C, SIGTERM) or crashed: stop the children too; they resume from their checkpoints
         for proc, _start, _fh, _log in running.values():
             proc.terminate()
-        for proc, _start, fh, _log in running.values():
+        for key, (proc, start, fh, log) in running.items():
             try:
                 proc.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 proc.kill()
             fh.close()
+            _record_unit(timing_path, {"unit": key, "stage": by_key[key].stage, "status": "stopped",
+                                       "start": round(start, 1), "wall_s": round(time.time() - start, 1),
+                                       "log": str(log)})
         stopped = sys.exc_info()[0] is not None
         try:  # stopped or not: the figures and the report from what is done
             outputs = finish(profile, root)

@@ -134,16 +134,20 @@ def stage_times(root: Path) -> list[str]:
     rows = read_csv(root / "units.csv")
     stages: dict = {}
     for r in rows:
-        s = stages.setdefault(r["unit"].split("/")[0], {"done": 0, "failed": 0, "wall": 0.0, "start": [], "end": []})
-        s["done" if r["status"] == "done" else "failed"] += 1
-        s["wall"] += float(r["wall_s"])
+        s = stages.setdefault(r["unit"].split("/")[0], {"done": 0, "stopped": 0, "failed": 0, "wall": 0.0,
+                                                         "starts": 0, "start": [], "end": []})
+        s[r["status"] if r["status"] in ("done", "stopped") else "failed"] += 1
+        s["wall"] += float(r.get("wall_s_all") or r["wall_s"])  # every start of a resumed unit (older rows: the last)
+        s["starts"] += int(r.get("starts") or 1)
         s["start"].append(float(r["start"]))
         s["end"].append(float(r["start"]) + float(r["wall_s"]))
-    out = ["| stage | units run (done / failed) | sum of unit wall times | first start → last end |", "|---|---|---|---|"]
+    out = ["| stage | units (done / stopped, to resume / failed) | starts | sum of unit wall times, every start | "
+           "first start → last end |", "|---|---|---|---|---|"]
     hm = lambda s: f"{s / 3600:.2f} h" if s >= 3600 else f"{s / 60:.1f} min"  # noqa: E731
     for k, s in stages.items():
         span = max(s["end"]) - min(s["start"])
-        out.append(f"| {STAGE_NAMES.get(k, k)} | {s['done']} / {s['failed']} | {hm(s['wall'])} | {hm(span)} |")
+        out.append(f"| {STAGE_NAMES.get(k, k)} | {s['done']} / {s['stopped']} / {s['failed']} | {s['starts']} | "
+                   f"{hm(s['wall'])} | {hm(span)} |")
     return out
 
 

@@ -155,6 +155,8 @@ def test_killed_run_resumes_from_its_checkpoint(encoders, tmp_path):
     assert 300 <= ck["step"] < 900
     summary = train(cfg, out)
     assert summary["steps"] >= 900 and (out / "policy.pt").is_file()
+    # the summary counts both starts: the killed one up to its checkpoint, plus this one
+    assert summary["starts"] == 2 and summary["wall_s_all_starts"] > summary["time_s"]["total"] > 0
     steps = [int(r["step"]) for r in _episodes(out / "train.csv")]
     assert steps == sorted(steps) and len(steps) == len(set(steps)), "train.csv has repeated rows after resume"
     # a different setting on the same run directory is refused

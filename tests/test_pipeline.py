@@ -144,7 +144,7 @@ def test_a_stopped_pipeline_stops_its_children(tmp_path):
     parent = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "tiny.yaml"), str(root)],
                               cwd=Path(__file__).resolve().parents[1], stdout=subprocess.DEVNULL)
     lock = _lock_path(root, "dataset")
-    deadline = time.time() + 60
+    deadline = time.time() + 180  # a loaded machine starts Python slowly
     while not lock.is_file() and time.time() < deadline:
         time.sleep(0.2)
     assert lock.is_file(), "the dataset unit never started"
@@ -157,6 +157,9 @@ def test_a_stopped_pipeline_stops_its_children(tmp_path):
     with pytest.raises(ProcessLookupError):
         os.kill(child, 0)
     assert not lock.exists()
+    from evaluation.pipeline import _read_units
+
+    assert _read_units(root / "units.csv")["dataset"]["status"] == "stopped"  # its time is kept for the resume
     assert (root / "README.md").is_file()  # the report is rewritten from what was done, stopped or not
 
 
@@ -247,3 +250,22 @@ def test_pipelines_sharing_a_root_keep_each_others_rows_in_units_csv(tmp_path):
     _record_unit(path, {"unit": "rl/a/3", "stage": "rl", "status": "failed", "start": 3.0, "wall_s": 9.0, "log": "x"})
     rows = _read_units(path)
     assert len(rows) == 80 and rows["rl/a/3"]["status"] == "failed" and rows["rl/b/3"]["status"] == "done"
+    assert (rows["rl/a/3"]["starts"], rows["rl/a/3"]["wall_s_all"]) == (1, 9.0)  # a done unit run again starts over
+
+
+def test_a_resumed_unit_counts_the_wall_time_of_every_start(tmp_path):
+    """units.csv: a unit stopped twice and then finished has 3 starts and the sum of their wall times; the stage
+    table adds them; a done unit that runs again (lost output) counts afresh; rows of older runs read as 1 start."""
+    from evaluation.pipeline import _read_units, _record_unit
+    from evaluation.report import stage_times
+
+    path = tmp_path / "units.csv"
+    path.write_text("unit,stage,status,start,wall_s,log\nrl/old/0,rl,done,1.0,5.0,\n")  # before starts/wall_s_all
+    for status, wall in (("stopped", 100.0), ("stopped", 50.0), ("done", 25.0)):
+        _record_unit(path, {"unit": "rl/x/0", "stage": "rl", "status": status, "start": 10.0, "wall_s": wall, "log": ""})
+    rows = _read_units(path)
+    assert (rows["rl/x/0"]["starts"], rows["rl/x/0"]["wall_s_all"], rows["rl/x/0"]["wall_s"]) == (3, 175.0, 25.0)
+    assert (rows["rl/old/0"]["starts"], rows["rl/old/0"]["wall_s_all"]) == (1, 5.0)
+    assert stage_times(tmp_path)[2].startswith("| agents | 2 / 0 / 0 | 4 | 3.0 min |")
+    _record_unit(path, {"unit": "rl/x/0", "stage": "rl", "status": "done", "start": 99.0, "wall_s": 7.0, "log": ""})
+    assert (_read_units(path)["rl/x/0"]["starts"], _read_units(path)["rl/x/0"]["wall_s_all"]) == (1, 7.0)

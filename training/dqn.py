@@ -22,7 +22,9 @@ representation, agent and replay.
   steps/s). Checkpoints (``checkpoint.pt``: networks, optimiser, counters, RNG states,
   curriculum; replay buffer in ``replay.npz`` when ``save_replay``) are written
   atomically; running the same command again resumes (new episodes start from the restored
-  agent; SUMO's mid-episode state is not saved).
+  agent; SUMO's mid-episode state is not saved). ``summary.json`` gives this start's
+  seconds (``time_s``) and, over every start, ``starts`` and ``wall_s_all_starts`` (each
+  earlier start counted up to its last checkpoint: the time of the steps that were kept).
 
 Usage::
 
@@ -297,7 +299,9 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     agent: Agent = method.make_agent(rep, n_actions, cfg, device)
     buffer = method.make_replay(rep, cfg)
     step, episodes = 0, 0
+    wall_before, starts = 0.0, 1  # wall seconds of the earlier starts (to their last checkpoint), starts so far
     if ck is not None:
+        wall_before, starts = float(ck.get("wall_s", 0.0)), int(ck.get("starts", 1)) + 1  # older checkpoints: 0, 1
         agent.load_state_dict({"updates": ck["updates"], **ck["agent"]})  # older checkpoints kept the count outside
         curriculum.load_state_dict(ck["curriculum"])
         step, episodes = int(ck["step"]), int(ck["episodes"])
@@ -323,7 +327,8 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                      "episodes": episodes, "updates": agent.updates, "config": to_dict(cfg),
                      "rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
                      **method.representation.policy_fields(rep), "method": cfg.method,
-                     "n_actions": n_actions, "control": cfg.control, "hidden": list(cfg.hidden)}, ck_path)
+                     "n_actions": n_actions, "control": cfg.control, "hidden": list(cfg.hidden),
+                     "wall_s": wall_before + time.time() - t0, "starts": starts}, ck_path)
         if cfg.save_replay:
             with replacing(out / "replay.npz") as tmp:
                 np.savez(tmp, **{k: np.asarray(v) for k, v in buffer.state_dict().items()})
@@ -431,7 +436,8 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     summary = {"steps": step, "episodes": episodes, "updates": agent.updates,
                "gradient_steps": agent.gradient_steps, "stage": curriculum.stage,
                "steps_per_s": (step - step0) / max(time.time() - t0, 1e-9),
-               "sim_s_per_s": sim_s / max(time.time() - t0, 1e-9), "out": str(out), "time_s": times}
+               "sim_s_per_s": sim_s / max(time.time() - t0, 1e-9), "out": str(out), "time_s": times,
+               "starts": starts, "wall_s_all_starts": wall_before + times["total"]}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
 
