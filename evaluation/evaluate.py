@@ -274,6 +274,16 @@ def gif_name(label: str, vehicles, run, episode) -> str:
     return f"{_safe(label)}_{vehicles}veh_run{run}_ep{episode}.gif"
 
 
+def table_order(labels: list[str]) -> list[str]:
+    """Table rows: the known methods in their registry order (the paper's agent, its ablations, the baselines), then
+    the reference rows, then any other label in the order given; the same order however the rows were added."""
+    from training.methods import METHODS
+
+    known = list(METHODS) + list(REFERENCES)
+    first = {m: i for i, m in enumerate(dict.fromkeys(labels))}
+    return sorted(first, key=lambda m: (known.index(m) if m in known else len(known), first[m]))
+
+
 def run_episode(env, policy, seed: int, vehicles: int, aggressive: float, on_reset=None, recorder=None) -> dict:
     """One greedy episode; returns its per-episode row (counts taken from the env's info).
 
@@ -547,7 +557,7 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
     results = read_csv(out / "results.csv")
     done = {(r["method"], int(r["vehicles"]), int(r["run"])) for r in results}
     ep_rows = [r for r in read_csv(out / "episodes.csv") if (r["method"], int(r["vehicles"]), int(r["run"])) in done]
-    order = [m for m in methods] + sorted({r["method"] for r in results} - set(methods))
+    order = table_order(list(methods) + sorted({r["method"] for r in results} - set(methods)))
 
     env_kwargs = dict(scenario=str(scenario), vehicles=vehicles[0], aggressive=float(aggressive), control=control,
                       **env_over)

@@ -411,3 +411,12 @@ def test_a_dead_worker_is_named_with_its_unit_and_seed_and_nothing_hangs(tmp_pat
     assert run not in done                       # the unit it was running is not reported as finished
     r = subprocess.run(["pgrep", "-P", str(os.getpid())], capture_output=True, text=True)
     assert not [x for x in r.stdout.split() if "spawn_main" in Path(f"/proc/{x}/cmdline").read_text(errors="replace")]
+
+
+def test_table_rows_follow_the_method_registry_then_the_references_however_they_were_added():
+    """An evaluation folder filled over several calls (references first, a baseline later) still lists the paper's
+    agent and its baselines first, then the reference rows, then other labels in the order given."""
+    from evaluation.evaluate import table_order
+
+    assert table_order(["rule", "dqn_cnn_e2e", "mine", "always_brake", "autopilot", "dqn_rec", "ours", "rule"]) == \
+        ["ours", "dqn_rec", "dqn_cnn_e2e", "rule", "autopilot", "always_brake", "mine"]
