@@ -211,7 +211,8 @@ def write_report(profile, root) -> str:
                   "Fig. 8. CSVs beside the PNGs.", ""]
         lines += [f"![{f.stem}](figures/{f.name})" for f in figs] + [""]
     curve_sub = curve_dir(profile)
-    groups = [("head ablation (Fig. 5)", profile.ablation_methods), ("dataset size (Fig. 8)", dataset_size_methods(profile))]
+    groups = [("head ablation (Fig. 5)", profile.ablation_methods), ("state of the art (Fig. 6)", profile.table_methods),
+              ("dataset size (Fig. 8)", dataset_size_methods(profile))]
     if any(methods for _, methods in groups) and (root / curve_sub).is_dir():
         lines += ["## The curves' last stretch in numbers", "",
                   f"Training episodes that ended in the last 20 % of each agent's {profile.rl_steps:,} decisions "

@@ -90,6 +90,7 @@ def test_tiny_profile_runs_every_stage_in_child_processes_and_resumes(tmp_path):
     assert "84.7 ± 3.4" in report  # the paper's Table II, ours at 10 cars, next to ...
     ours10 = next(line for line in report.splitlines() if line.startswith("| ours |") and "84.7" in line)
     assert "not run yet" not in ours10  # ... this run's number
+    assert "**state of the art (Fig. 6), intersection5**" in report  # the curves' last stretch, per figure
     # everything done: a second run starts nothing and rewrites the report
     again = run(TINY, root, device="cpu")
     assert again["ran"] == 0 and again["failed"] == []
