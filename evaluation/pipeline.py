@@ -492,6 +492,10 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
     done = {u.key for u in every if is_done(u)}
     failed: set[str] = set()
     timing_path = root / "units.csv"
+
+    def record(key: str, status: str, start: float, log="") -> None:  # one start of a unit, ended now
+        _record_unit(timing_path, {"unit": key, "stage": by_key[key].stage, "status": status, "start": round(start, 1),
+                                   "wall_s": round(time.time() - start, 1), "log": str(log)})
     (root / "logs").mkdir(exist_ok=True)
     todo = [u for u in units if u.key not in done]
     writers: dict[str, list[Unit]] = {}  # evaluation folder -> the units that write it
@@ -539,14 +543,10 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
                         status = "failed"
                         _say(f"FAILED {u.key}: {e}")
                     except BaseException:  # stopped (Ctrl-C, SIGTERM): the next run resumes it
-                        _record_unit(timing_path, {"unit": u.key, "stage": u.stage, "status": "stopped",
-                                                   "start": round(start, 1), "wall_s": round(time.time() - start, 1),
-                                                   "log": ""})
+                        record(u.key, "stopped", start)
                         raise
                     (done if status == "done" else failed).add(u.key)
-                    _record_unit(timing_path, {"unit": u.key, "stage": u.stage, "status": status,
-                                               "start": round(start, 1), "wall_s": round(time.time() - start, 1),
-                                               "log": ""})
+                    record(u.key, status, start)
                     continue
                 cmd = [sys.executable, "-m", "evaluation.pipeline", "--root", str(root), "--device", device, "--unit", u.key]
                 fh = log.open("a")
@@ -571,9 +571,7 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
                 del running[key]
                 ok = proc.returncode == 0 and is_done(by_key[key])
                 (done if ok else failed).add(key)
-                _record_unit(timing_path, {"unit": key, "stage": by_key[key].stage,
-                                           "status": "done" if ok else "failed", "start": round(start, 1),
-                                           "wall_s": round(time.time() - start, 1), "log": str(log)})
+                record(key, "done" if ok else "failed", start, log)
                 _say(f"{'done' if ok else 'FAILED'} {key} in {time.time() - start:.0f} s"
                      + ("" if ok else f" (rc {proc.returncode}; see {log})"))
     finally:  # stopped (Ctrl-C, SIGTERM) or crashed: stop the children too; they resume from their checkpoints
@@ -585,9 +583,7 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
             except subprocess.TimeoutExpired:
                 proc.kill()
             fh.close()
-            _record_unit(timing_path, {"unit": key, "stage": by_key[key].stage, "status": "stopped",
-                                       "start": round(start, 1), "wall_s": round(time.time() - start, 1),
-                                       "log": str(log)})
+            record(key, "stopped", start, log)
         stopped = sys.exc_info()[0] is not None
         try:  # stopped or not: the figures and the report from what is done
             outputs = finish(profile, root)

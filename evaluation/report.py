@@ -131,16 +131,17 @@ def recording_rows(root: Path) -> list[str]:
 
 
 def stage_times(root: Path) -> list[str]:
-    rows = read_csv(root / "units.csv")
+    from evaluation.pipeline import _read_units
+
     stages: dict = {}
-    for r in rows:
+    for r in _read_units(root / "units.csv").values():  # rows of older runs read as one start
         s = stages.setdefault(r["unit"].split("/")[0], {"done": 0, "stopped": 0, "failed": 0, "wall": 0.0,
                                                          "starts": 0, "start": [], "end": []})
         s[r["status"] if r["status"] in ("done", "stopped") else "failed"] += 1
-        s["wall"] += float(r.get("wall_s_all") or r["wall_s"])  # every start of a resumed unit (older rows: the last)
-        s["starts"] += int(r.get("starts") or 1)
-        s["start"].append(float(r["start"]))
-        s["end"].append(float(r["start"]) + float(r["wall_s"]))
+        s["wall"] += r["wall_s_all"]  # every start of a resumed unit
+        s["starts"] += r["starts"]
+        s["start"].append(r["start"])
+        s["end"].append(r["start"] + r["wall_s"])
     out = ["| stage | units (done / stopped, to resume / failed) | starts | sum of unit wall times, every start | "
            "first start → last end |", "|---|---|---|---|---|"]
     hm = lambda s: f"{s / 3600:.2f} h" if s >= 3600 else f"{s / 60:.1f} min"  # noqa: E731
