@@ -4,7 +4,8 @@
         --policy runs/rl/intersection5/dqn_rec/seed0/policy.pt --scenario intersection5 \\
         --vehicles 10,50,100 --runs 3 --episodes 100 --aggressive 0.5 --control speed --out runs/eval/NAME
 
-For every vehicle count, every policy drives ``runs`` x ``episodes`` episodes greedily. The
+For every vehicle count, every policy drives ``runs`` x ``episodes`` episodes greedily
+(``--act behaviour``: as at the end of training instead, a diagnostic; see evaluation.policies). The
 episode seeds are fixed, the same for every method and vehicle count, and disjoint from
 training (the env draws its own seeds below ``SELF_SEED_LIMIT = 2**30``):
 ``seed = 2**30 + run * 100_000 + episode`` (``--seed-base`` changes the 2**30).
@@ -118,17 +119,17 @@ def _f(x) -> float:
 # --------------------------------------------------------------------------------------
 
 
-def policy_entries(policies, labels=None, encoders=None) -> list[dict]:
-    """Picklable descriptions of the policies to evaluate: {'spec', 'label', 'encoder'}."""
+def policy_entries(policies, labels=None, encoders=None, acts=None) -> list[dict]:
+    """Picklable descriptions of the policies to evaluate: {'spec', 'label', 'encoder', 'act'}."""
     policies = [str(p) for p in policies]
     if not policies:
         raise ValueError("no policy given: pass --policy PATH (policy.pt) or a scripted name")
-    labels, encoders = list(labels or []), list(encoders or [])
-    for name, lst in (("--label", labels), ("--encoder", encoders)):
+    labels, encoders, acts = list(labels or []), list(encoders or []), list(acts or [])
+    for name, lst in (("--label", labels), ("--encoder", encoders), ("--act", acts)):
         if lst and len(lst) != len(policies):
             raise ValueError(f"{name} given {len(lst)} times for {len(policies)} --policy: give it once per policy or not at all")
-    return [{"spec": p, "label": labels[i] if labels else None, "encoder": encoders[i] if encoders else None}
-            for i, p in enumerate(policies)]
+    return [{"spec": p, "label": labels[i] if labels else None, "encoder": encoders[i] if encoders else None,
+             "act": (acts[i] if acts else None) or "greedy"} for i, p in enumerate(policies)]
 
 
 def _inherited_env(described: list[dict]) -> dict:
@@ -177,7 +178,8 @@ def preflight(entries: list[dict], control: str | None, env_overrides: dict, dev
     except ConfigError as ex:
         raise ConfigError(f"env override {ex}") from None
     for e in entries:
-        p = load_policy(e["spec"], control=control, label=e["label"], encoder=e["encoder"], device=device, ego=ecfg.ego)
+        p = load_policy(e["spec"], control=control, label=e["label"], encoder=e["encoder"], device=device, ego=ecfg.ego,
+                        act=e.get("act", "greedy"))
         rep = getattr(p, "rep", None)
         want = (11, ecfg.bev.height, ecfg.bev.width)
         if rep is not None and tuple(rep.input_shape) != want:
@@ -233,7 +235,8 @@ class UnitRunner:
         p = self.policies.get(key)
         if p is None:
             p = load_policy(entry["spec"], control=control, label=entry["label"], encoder=entry["encoder"],
-                            device=device, ego=self.env.cfg.ego if self.env is not None else None)
+                            device=device, ego=self.env.cfg.ego if self.env is not None else None,
+                            act=entry.get("act", "greedy"))
             self.policies[key] = p
         return p
 
@@ -478,7 +481,7 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
              labels=None, encoders=None, device: str = "cpu", record: int = 0, record_every: int = 2,
              record_scale: int = 2, workers: int = 1, threads: int | None = None, progress: bool = True,
              on_reset=None, style: str = "separate", title: str = "", extra_config: dict | None = None,
-             seed_base: int = EVAL_SEED_BASE, seeds_as_runs: bool = False) -> dict:
+             seed_base: int = EVAL_SEED_BASE, seeds_as_runs: bool = False, acts=None) -> dict:
     """Run the protocol (see module docstring); returns {'units_run', 'episodes_run', 'results', 'summary', 'out', 'gifs'}.
 
     seed_base: first evaluation seed (episode seeds are seed_base + run * 100000 + episode).
@@ -488,6 +491,7 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
     a label with one policy (a reference row) drives all k runs.
 
     policies: paths of policy.pt files or scripted names. env: EnvConfig overrides (nested dict).
+    acts: per policy, how a trained one acts (evaluation.policies.ACT_MODES; None = greedy, the protocol).
     on_reset(env): called after every reset, before the first action (in-process only; tests use it to
     place obstacles). threads: torch threads (None = leave as is; the CLI sets 1 beside SUMO).
     """
@@ -514,7 +518,7 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
 
     load_scenario(scenario)  # fails early on an unknown scenario
     out = Path(out)
-    entries = policy_entries(policies, labels, encoders)
+    entries = policy_entries(policies, labels, encoders, acts)
     pols, descs, control, env_over = preflight(entries, control, env or {}, device, seeds_as_runs)
     methods = list(dict.fromkeys(p.label for p in pols))
     groups: dict[str, list[dict]] = {}
@@ -548,6 +552,9 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
             if o is not None and (o.get("path"), o.get("name")) != (d.get("path"), d.get("name")):
                 raise ValueError(f"{out}: label {d['label']!r} was evaluated with {o.get('path') or o.get('name')}, "
                                  f"now {d.get('path') or d.get('name')}: use another --label or --out")
+            if o is not None and o.get("act", "greedy") != d.get("act", "greedy"):
+                raise ValueError(f"{out}: label {d['label']!r} was evaluated with --act {o.get('act', 'greedy')}, "
+                                 f"now {d.get('act')}: use another --label or --out")
         cfg["policies"] = descs + [p for key, p in oldp.items() if key[0] not in methods]
         cfg["vehicles"] = sorted(set(vehicles) | set(old.get("vehicles", [])))
         cfg["runs"] = max(int(runs), int(old.get("runs", 0)))
@@ -650,6 +657,10 @@ def build_parser(prog: str, description: str, default_scenario: str) -> argparse
                          f"disjoint from training)")
     ap.add_argument("--label", action="append", help="name of the method in the tables, once per --policy (default: its method)")
     ap.add_argument("--encoder", action="append", help="VAE checkpoint to use instead of the one stored in the policy, once per --policy")
+    ap.add_argument("--act", action="append", choices=["greedy", "behaviour"],
+                    help="how a trained policy acts, once per --policy: greedy (default, the tables' protocol) or "
+                         "behaviour (as at the end of training: DQN epsilon-greedy with its eps_end, SAC sampling "
+                         "its actor; a diagnostic; default label METHOD_behaviour)")
     ap.add_argument("--scenario", default=default_scenario, help=f"scenario name or YAML (default {default_scenario})")
     ap.add_argument("--vehicles", default="10,50,100", help="comma-separated background vehicle counts (default 10,50,100)")
     ap.add_argument("--runs", type=int, default=3, help="runs per vehicle count (default 3)")
@@ -684,16 +695,18 @@ def with_references(policies, references: str) -> list[str]:
 
 def run_cli(a, style: str = "separate", title: str = "", extra_config: dict | None = None) -> int:
     try:
-        if a.label and len(a.label) != len(a.policy):
-            raise ValueError(f"--label given {len(a.label)} times for {len(a.policy)} --policy: give it once per policy or not at all")
         policies = with_references(a.policy, a.references)
-        labels = (a.label + [None] * (len(policies) - len(a.policy))) if a.label else None
-        encoders = (a.encoder + [None] * (len(policies) - len(a.policy))) if a.encoder else None
+        per = {}  # the once-per---policy options, padded with None for the reference rows
+        for name, given in (("label", a.label), ("encoder", a.encoder), ("act", a.act)):
+            if given and len(given) != len(a.policy):
+                raise ValueError(f"--{name} given {len(given)} times for {len(a.policy)} --policy: give it once per "
+                                 f"policy or not at all")
+            per[name] = (given + [None] * (len(policies) - len(a.policy))) if given else None
         res = evaluate(policies, a.out, seed_base=a.seed_base, seeds_as_runs=a.seeds_as_runs, scenario=a.scenario, vehicles=a.vehicles, runs=a.runs, episodes=a.episodes,
-                       aggressive=a.aggressive, control=a.control, env=parse_sets(a.set, "sim.episode_length_s=30"), labels=labels,
-                       encoders=encoders, device=a.device, record=a.record, record_every=a.record_every,
+                       aggressive=a.aggressive, control=a.control, env=parse_sets(a.set, "sim.episode_length_s=30"), labels=per["label"],
+                       encoders=per["encoder"], device=a.device, record=a.record, record_every=a.record_every,
                        record_scale=a.record_scale, workers=a.workers, threads=a.threads, progress=not a.no_progress,
-                       style=style, title=title, extra_config=extra_config)
+                       style=style, title=title, extra_config=extra_config, acts=per["act"])
     except (ConfigError, FileNotFoundError, ValueError, WorkerDied) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -1,4 +1,4 @@
-"""Greedy policies for evaluation: trained DQN policies and scripted baselines.
+"""Policies for evaluation: trained agents (greedy) and scripted baselines.
 
 Every policy maps a batch of uint8 BEV observations ``(B, 11, H, W)`` to integer actions
 ``(B,)`` (:class:`Policy`). A trained policy is its method's representation (the registry
@@ -6,7 +6,11 @@ Every policy maps a batch of uint8 BEV observations ``(B, 11, H, W)`` to integer
 :class:`training.latent_env.FrozenRepresentation` with the method's hazard flag, or the BEV
 pixels as they are for the pixel methods) followed by the exported greedy network (the pixel
 methods' includes their CNN encoder), acting greedily: argmax Q for the DQN methods, argmax of
-the actor's probabilities for the discrete-SAC methods ``sac_ae`` and ``curl``.
+the actor's probabilities for the discrete-SAC methods ``sac_ae`` and ``curl``. With
+``act="behaviour"`` a trained policy acts as its agent did at the end of training instead
+(epsilon-greedy with the run's ``eps_end`` for the DQN methods, a sample of the actor's
+probabilities for the SAC methods), drawing from a generator seeded by the episode seed: a
+diagnostic of the gap between training and greedy evaluation, not the tables' protocol.
 
     from evaluation.policies import load_policy
     pi = load_policy("runs/rl/intersection5/ours/seed0/policy.pt")      # trained (DQN)
@@ -154,27 +158,41 @@ class ReferencePolicy:
         return {"kind": "reference", "name": self.name, "label": self.label, "method": self.method, "control": self.control}
 
 
-class LearnedPolicy:
-    """A trained agent, greedy: its method's representation (frozen VAE state pipeline or pixels) + Q-network."""
+ACT_MODES = ("greedy", "behaviour")
+"""How a trained policy acts: greedily (the tables' protocol) or as its training-time behaviour policy."""
+BEHAVIOUR_SEED = 0xBE4A
+"""Mixed with the episode seed to seed the behaviour policy's draws (so they differ from the env's)."""
 
-    def __init__(self, path, rep, q, meta: dict, label: str | None = None):
+
+class LearnedPolicy:
+    """A trained agent: its method's representation (frozen VAE state pipeline or pixels) + its greedy network,
+    acting greedily or (``act="behaviour"``) as its agent's behaviour policy at the end of training."""
+
+    def __init__(self, path, rep, q, meta: dict, label: str | None = None, act: str = "greedy", agent=None):
+        if act not in ACT_MODES:
+            raise ValueError(f"act must be one of {', '.join(ACT_MODES)}, got {act!r}")
         self.path = str(path)
         self.rep = rep
         self.q = q
         self.meta = meta
         self.method = meta["method"]
-        self.label = label or self.method
+        self.act_mode = act
+        self.agent = agent
+        self.label = label or (self.method if act == "greedy" else f"{self.method}_{act}")
         self.control = meta["control"]
         self.n_actions = int(meta["n_actions"])
         self.device = next(q.parameters()).device
+        self.rng = np.random.default_rng(BEHAVIOUR_SEED)
 
     def reset(self, seed: int) -> None:
-        pass
+        self.rng = np.random.default_rng([int(seed), BEHAVIOUR_SEED])
 
     @torch.no_grad()
     def act(self, bev) -> np.ndarray:
         states = self.rep(_batch(bev))
         q = self.q(torch.as_tensor(states, dtype=torch.float32, device=self.device))
+        if self.act_mode == "behaviour":
+            return self.agent.behaviour_action(q, self.rng, self.meta["config"])
         return q.argmax(dim=1).cpu().numpy().astype(np.int64)
 
     @torch.no_grad()
@@ -200,7 +218,7 @@ class LearnedPolicy:
 
     def describe(self) -> dict:
         return {"kind": "learned", "path": self.path, "label": self.label, "method": self.method,
-                "control": self.control, **self.rep.describe(), "n_actions": self.n_actions,
+                "control": self.control, "act": self.act_mode, **self.rep.describe(), "n_actions": self.n_actions,
                 "trained_on": (self.meta.get("config") or {}).get("scenario")}
 
 
@@ -267,7 +285,7 @@ def _frozen_vae(method: str, spec, meta: dict, path: Path, encoder, device):
     return rep
 
 
-def load_learned(path, label: str | None = None, encoder=None, device: str = "cpu") -> LearnedPolicy:
+def load_learned(path, label: str | None = None, encoder=None, device: str = "cpu", act: str = "greedy") -> LearnedPolicy:
     from training.methods import METHODS
     from training.pixel_dqn import PixelInput
 
@@ -286,23 +304,26 @@ def load_learned(path, label: str | None = None, encoder=None, device: str = "cp
     except (RuntimeError, KeyError, TypeError) as e:
         raise ValueError(f"{path}: Q-network weights do not fit: {e}") from None
     q.to(device).eval().requires_grad_(False)
-    return LearnedPolicy(path, rep, q, meta, label)
+    return LearnedPolicy(path, rep, q, meta, label, act, method.agent)
 
 
 def load_policy(spec, control: str | None = None, label: str | None = None, encoder=None, device: str = "cpu",
-                ego: EgoConfig | None = None):
+                ego: EgoConfig | None = None, act: str = "greedy"):
     """A policy from a checkpoint path or a scripted name (see module docstring).
 
     control: the evaluation's control mode; a trained policy must match it (its action count
-    decides), a scripted one is built for it (default 'speed').
+    decides), a scripted one is built for it (default 'speed'). act: how a trained policy acts
+    (:data:`ACT_MODES`); a scripted one acts as it always does.
     """
     s = str(spec)
+    if act not in ACT_MODES:
+        raise ValueError(f"--act must be one of {', '.join(ACT_MODES)}, got {act!r}")
     if is_scripted(s):
         name = s.split(":", 1)[1] if s.startswith("scripted:") else s
         if name in REFERENCE:
             return ReferencePolicy(name, control or "speed", ego, label)
         return ScriptedPolicy(name, control or "speed", ego, label)
-    pol = load_learned(s, label, encoder, device)
+    pol = load_learned(s, label, encoder, device, act)
     if control is not None and control != pol.control:
         raise ValueError(f"{s}: the policy was trained with control {pol.control!r} ({pol.n_actions} actions), "
                          f"not {control!r}: evaluate it with --control {pol.control}")

@@ -98,6 +98,42 @@ def test_learned_policy_is_the_state_pipeline_plus_greedy_q(tiny):
     assert ex["hazard"] == pytest.approx(float(rep(obs[:1])[0, -1]), abs=1e-5)  # the h the DQN sees
 
 
+def test_behaviour_mode_acts_as_training_ended_epsilon_greedy_seeded_by_the_episode(tiny, tmp_path, capsys):
+    from evaluation.policies import BEHAVIOUR_SEED
+    from training.agents import epsilon_greedy
+
+    greedy, pi = load_policy(tiny["policy"]), load_policy(tiny["policy"], act="behaviour")
+    assert pi.label == "ours_behaviour" and pi.describe()["act"] == "behaviour" and greedy.describe()["act"] == "greedy"
+    obs = np.random.default_rng(1).integers(0, 256, (64, 11, 64, 64), dtype=np.uint8)
+    g = greedy.act(obs)
+    pi.meta["config"]["eps_end"] = 0.0  # no exploration left: the greedy actions
+    assert np.array_equal(pi.act(obs), g)
+    pi.meta["config"]["eps_end"] = 1.0  # all exploration: uniform actions, drawn from the episode's generator
+    pi.reset(11)
+    a = pi.act(obs)
+    assert set(a.tolist()) == {0, 1, 2} and not np.array_equal(a, g)
+    pi.reset(11)
+    assert np.array_equal(pi.act(obs), a)  # the same episode seed, the same draws
+    assert np.array_equal(a, epsilon_greedy(g.copy(), 1.0, 3, np.random.default_rng([11, BEHAVIOUR_SEED])))
+    pi.reset(12)
+    assert not np.array_equal(pi.act(obs), a)
+    with pytest.raises(ValueError, match="--act must be one of greedy, behaviour"):
+        load_policy(tiny["policy"], act="sampled")
+    # the CLI: once per --policy; a label evaluated greedily is not resumed in behaviour mode
+    out = tmp_path / "o"
+    args = ["--policy", str(tiny["policy"]), "--references", "none", "--vehicles", "0", "--runs", "1", "--episodes", "1",
+            "--set", "sim.episode_length_s=4", "--set", "sim.warmup_s=2", "--out", str(out), "--no-progress"]
+    assert evaluate_main(args + ["--act", "behaviour", "--act", "greedy"]) == 2
+    assert "--act given 2 times for 1 --policy" in capsys.readouterr().err
+    assert evaluate_main(args) == 0
+    assert evaluate_main(args + ["--act", "behaviour", "--label", "ours"]) == 2
+    assert "was evaluated with --act greedy, now behaviour" in capsys.readouterr().err
+    assert evaluate_main(args + ["--act", "behaviour"]) == 0  # its own row beside the greedy one
+    cfg = json.loads((out / "config.json").read_text())
+    assert {(p["label"], p["act"]) for p in cfg["policies"]} == {("ours", "greedy"), ("ours_behaviour", "behaviour")}
+    assert {r["method"] for r in _rows(out / "results.csv")} == {"ours", "ours_behaviour"}
+
+
 # --------------------------------------------------------------------------------------
 # counting on scripted episodes (real SUMO)
 # --------------------------------------------------------------------------------------

@@ -240,7 +240,7 @@ def test_alpha_is_in_the_env_reward_units_so_scaled_rewards_still_steer_the_poli
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("method", list(AGENTS))
 def test_sac_methods_train_through_the_loop_resume_and_evaluation_loads_them(method, tmp_path):
-    from evaluation.policies import LearnedPolicy, load_policy
+    from evaluation.policies import BEHAVIOUR_SEED, LearnedPolicy, load_policy
 
     cfg = DQNConfig(scenario="intersection5", method=method, control="speed", total_steps=300, num_envs=1,
                     learning_starts=100, buffer_size=1000, batch_size=16, curriculum=[Stage(0, 0)],
@@ -260,6 +260,9 @@ def test_sac_methods_train_through_the_loop_resume_and_evaluation_loads_them(met
         pi = load_policy(path, control="speed")
         assert isinstance(pi, LearnedPolicy) and pi.method == method and pi.n_actions == 3
         assert np.array_equal(pi.act(obs), agent.act(obs)) and pi.explain(obs[0]) is None
+        pb = load_policy(path, control="speed", act="behaviour")  # samples the actor as training did
+        pb.reset(5)
+        assert np.array_equal(pb.act(obs), agent.act(obs, np.random.default_rng([5, BEHAVIOUR_SEED]), step=0))
     import csv
 
     rows = list(csv.DictReader((out / "train.csv").open()))

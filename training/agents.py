@@ -50,6 +50,25 @@ class Agent(Protocol):
     def export(self) -> dict:
         """The weights and sizes evaluation needs to act greedily (written into policy.pt)."""
 
+    @staticmethod
+    def behaviour_action(out: torch.Tensor, rng: np.random.Generator, config: dict) -> np.ndarray:
+        """Actions (B,) of the training-time behaviour policy at the end of training, from the exported greedy
+        network's output ``out`` (B, A) and the run's resolved config (evaluation's ``--act behaviour``)."""
+
+
+def epsilon_greedy(actions: np.ndarray, epsilon: float, n_actions: int, rng: np.random.Generator) -> np.ndarray:
+    """``actions`` (B,) with each replaced, with probability ``epsilon``, by a uniform random action (in place)."""
+    explore = rng.random(len(actions)) < epsilon
+    if explore.any():
+        actions[explore] = rng.integers(0, n_actions, int(explore.sum()))
+    return actions
+
+
+def sample_categorical(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One action per row of the probabilities ``p`` (B, A), drawn with ``rng`` (inverse CDF)."""
+    u = rng.random(len(p))[:, None]
+    return np.minimum((np.cumsum(p, axis=1) < u).sum(axis=1), p.shape[1] - 1).astype(np.int64)
+
 
 def mlp(d_in: int, hidden, d_out: int) -> nn.Sequential:
     """Linear-ReLU layers of sizes ``hidden``, then a linear output layer."""
@@ -178,12 +197,16 @@ class DQNAgent:
     def act(self, states: np.ndarray, rng: np.random.Generator | None = None, step: int | None = None) -> np.ndarray:
         """Greedy actions (``step=None``) or epsilon-greedy with epsilon = ``exploration(step)``."""
         a = self.greedy(states)
-        if step is None:
-            return a
-        explore = rng.random(len(a)) < self.exploration(step)
-        if explore.any():
-            a[explore] = rng.integers(0, self.n_actions, int(explore.sum()))
-        return a
+        return a if step is None else epsilon_greedy(a, self.exploration(step), self.n_actions, rng)
+
+    @staticmethod
+    def behaviour_action(out: torch.Tensor, rng: np.random.Generator, config: dict) -> np.ndarray:
+        """The behaviour policy at the end of training, from the greedy network's output ``out`` (B, A) = Q:
+        epsilon-greedy with epsilon = the run's ``eps_end`` (``config``: the run's resolved DQNConfig)."""
+        from .dqn import DQNConfig
+
+        a = out.argmax(dim=1).cpu().numpy().astype(np.int64)
+        return epsilon_greedy(a, float(config.get("eps_end", DQNConfig.eps_end)), out.shape[1], rng)
 
     def update(self, replay, rng: np.random.Generator) -> dict | None:
         """One update opportunity: maybe a gradient step (every ``train_every``), maybe a target copy."""

@@ -63,7 +63,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .agents import mlp
+from .agents import mlp, sample_categorical
 from .pixel_dqn import CNNConfig, conv_layers, conv_sizes, pixels_in
 
 
@@ -354,10 +354,13 @@ class SACAgent:
     def act(self, obs: np.ndarray, rng: np.random.Generator | None = None, step: int | None = None) -> np.ndarray:
         """Greedy = argmax π (``step=None``), else a sample of π (drawn with ``rng``)."""
         p = self.probs(obs)
-        if step is None:
-            return p.argmax(axis=1).astype(np.int64)
-        u = rng.random(len(p))[:, None]
-        return np.minimum((np.cumsum(p, axis=1) < u).sum(axis=1), self.n_actions - 1).astype(np.int64)
+        return p.argmax(axis=1).astype(np.int64) if step is None else sample_categorical(p, rng)
+
+    @staticmethod
+    def behaviour_action(out: torch.Tensor, rng: np.random.Generator, config: dict) -> np.ndarray:
+        """The behaviour policy of training, from the greedy network's output ``out`` (B, A) = the actor's
+        logits: a sample of π = softmax(logits)."""
+        return sample_categorical(torch.softmax(out.float(), dim=1).cpu().numpy(), rng)
 
     def exploration(self, step: int) -> float:
         """The temperature α in the env's reward units (logged as 'epsilon')."""
