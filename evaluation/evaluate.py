@@ -662,9 +662,6 @@ def build_parser(prog: str, description: str, default_scenario: str) -> argparse
                          "behaviour (as at the end of training: DQN epsilon-greedy with its eps_end, SAC sampling "
                          "its actor; a diagnostic; default label METHOD_behaviour)")
     ap.add_argument("--scenario", default=default_scenario, help=f"scenario name or YAML (default {default_scenario})")
-    ap.add_argument("--vehicles", default="10,50,100", help="comma-separated background vehicle counts (default 10,50,100)")
-    ap.add_argument("--runs", type=int, default=3, help="runs per vehicle count (default 3)")
-    ap.add_argument("--episodes", type=int, default=100, help="episodes per run (default 100)")
     ap.add_argument("--aggressive", type=float, default=0.2,
                     help="share of aggressive drivers (default 0.2; the paper's 5-way intersection tables use 0.5)")
     ap.add_argument("--control", choices=["full", "speed"], help="control mode (default: the policies'; the paper's tables: speed)")
@@ -672,13 +669,21 @@ def build_parser(prog: str, description: str, default_scenario: str) -> argparse
     ap.add_argument("--record", type=int, default=0, metavar="N", help="GIFs of the first N episodes of run 0 per method and vehicle count")
     ap.add_argument("--record-every", type=int, default=2, help="steps between recorded frames (default 2)")
     ap.add_argument("--record-scale", type=int, default=2, help="pixel scale of the recorded BEV panels (default 2)")
+    add_protocol_args(ap, runs=3, episodes=100)
+    return ap
+
+
+def add_protocol_args(ap: argparse.ArgumentParser, runs: int, episodes: int) -> None:
+    """The options every evaluating command shares: vehicle counts, runs, episodes, device, processes, env overrides."""
+    ap.add_argument("--vehicles", default="10,50,100", help="comma-separated background vehicle counts (default 10,50,100)")
+    ap.add_argument("--runs", type=int, default=runs, help=f"runs per vehicle count (default {runs})")
+    ap.add_argument("--episodes", type=int, default=episodes, help=f"episodes per run (default {episodes})")
     ap.add_argument("--device", default="cpu", help="device of the encoders and Q-networks: cpu (default), cuda, auto")
     ap.add_argument("--workers", type=int, default=1, help="parallel evaluation processes, one SUMO each (default 1)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process (default 1: beside SUMO more threads spin)")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="environment override, e.g. sim.episode_length_s=30 or reward.collision=-100 (YAML value)")
     ap.add_argument("--no-progress", action="store_true", help="no tqdm bar")
-    return ap
 
 
 def with_references(policies, references: str) -> list[str]:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -326,3 +327,30 @@ def test_shipped_training_configs_load_and_check():
         merge(EnvConfig(), dict(cfg.env), "env")   # the env overrides name real fields
     drive = make_config(root / "cpu_drive.yaml")
     assert drive.total_steps == 90_000 and drive.control == "speed" and drive.env == {"reward": {"headway": -10.0}}
+
+
+@pytest.mark.timeout(300)
+def test_snapshots_of_the_last_checkpoints_and_selection_on_validation_seeds(encoders, tmp_path):
+    from evaluation.evaluate import EVAL_SEED_BASE
+    from evaluation.policies import load_policy
+    from evaluation.select import VALIDATION_SEED_BASE, main as select_main, select
+
+    out = tmp_path / "run"
+    train(_tiny(encoders, total_steps=300, learning_starts=100, checkpoint_every=100, keep_snapshots=2,
+                episode_length_s=4.0), out)
+    snaps = sorted(p.name for p in (out / "snapshots").glob("*.pt"))
+    assert snaps == ["step_000000200.pt", "step_000000300.pt"]  # the last two of the checkpoints at 100, 200, 300
+    assert torch.load(out / "policy.pt", weights_only=True)["step"] == 300
+    short = {"sim": {"episode_length_s": 3.0, "warmup_s": 2.0}}
+    res = select(out, vehicles="0,3", episodes=2, env=short, progress=False)
+    labels = [c["label"] for c in res["candidates"]]
+    assert labels == ["step_000000200", "step_000000300"]  # policy.pt is the last snapshot: not evaluated twice
+    best = max(enumerate(res["candidates"]), key=lambda ic: (ic[1]["success_pct"], -ic[1]["crash_pct"], ic[0]))[1]
+    assert res["selected"] == best["label"] and res["scenario"] == "intersection5" and res["aggressive"] == 0.2
+    assert (out / "policy_selected.pt").read_bytes() == Path(best["file"]).read_bytes()
+    assert load_policy(out / "policy_selected.pt", control="speed").n_actions == 3
+    seeds = {int(r["seed"]) for r in _episodes(out / "selection" / "episodes.csv")}
+    assert min(seeds) >= VALIDATION_SEED_BASE > EVAL_SEED_BASE + 100_000 * 3  # not the tables' evaluation seeds
+    assert json.loads((out / "selection.json").read_text())["selected"] == res["selected"]
+    assert select(out, vehicles="0,3", episodes=2, env=short, progress=False) == res  # resumed: nothing re-run
+    assert select_main(["--run", str(tmp_path / "empty"), "--no-progress"]) == 2

@@ -20,7 +20,8 @@ representation, agent and replay.
 * Logs: TensorBoard and ``episodes.csv`` (per episode: reward, length, success, crash,
   red-light crossings, stage, vehicles, epsilon), ``train.csv`` (TD loss, Q, epsilon,
   steps/s). Checkpoints (``checkpoint.pt``: networks, optimiser, counters, RNG states,
-  curriculum; replay buffer in ``replay.npz`` when ``save_replay``) are written
+  curriculum; replay buffer in ``replay.npz`` when ``save_replay``; with ``keep_snapshots = N``
+  the policies of the last N checkpoints in ``snapshots/``, for evaluation.select) are written
   atomically; running the same command again resumes (new episodes start from the restored
   agent; SUMO's mid-episode state is not saved). ``summary.json`` gives this start's
   seconds (``time_s``) and, over every start, ``starts`` and ``wall_s_all_starts`` (each
@@ -149,6 +150,9 @@ class DQNConfig:
     checkpoint_every: int = 10_000
     save_replay: bool = False
     """Also snapshot the replay buffer with each checkpoint (replay.npz)."""
+    keep_snapshots: int = 0
+    """Also keep the greedy network of the last N checkpoints as snapshots/step_NNNNNNNNN.pt (policy.pt's format), to
+    choose the policy among them on validation seeds afterwards (python -m evaluation.select); 0 = keep none."""
     log_every: int = 1_000
     progress: bool = True
     torch_threads: int = 0
@@ -163,6 +167,7 @@ class DQNConfig:
         need(self.replay_memory_gb > 0, "replay_memory_gb", "must be > 0")
         need(self.control in ("full", "speed"), "control", f"must be 'full' or 'speed', got {self.control!r}")
         need(self.total_steps > 0 and self.num_envs >= 1, "total_steps/num_envs", "must be positive")
+        need(isinstance(self.keep_snapshots, int) and self.keep_snapshots >= 0, "keep_snapshots", "must be an integer >= 0")
         need(0 < self.gamma <= 1 and self.lr > 0, "gamma/lr", "gamma in (0, 1], lr > 0")
         need(0 < self.reward_scale < 1e6 and self.reward_scale == self.reward_scale, "reward_scale", "must be a positive number")
         need(self.buffer_size >= self.batch_size > 0, "buffer_size", "must be >= batch_size > 0")
@@ -262,7 +267,8 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     if ck is not None:
         saved = from_dict(DQNConfig, ck["config"])
         diff = [k for k, v in to_dict(saved).items() if k not in ("total_steps", "device", "progress", "log_every",
-                                                                  "checkpoint_every", "torch_threads") and to_dict(cfg)[k] != v]
+                                                                  "checkpoint_every", "torch_threads", "keep_snapshots")
+                and to_dict(cfg)[k] != v]
         if diff:
             raise ConfigError(f"{ck_path}: the run was started with other settings (fields: {', '.join(diff)}); "
                               f"use another --out or the same settings")
@@ -332,6 +338,15 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
         if cfg.save_replay:
             with replacing(out / "replay.npz") as tmp:
                 np.savez(tmp, **{k: np.asarray(v) for k, v in buffer.state_dict().items()})
+        if cfg.keep_snapshots:
+            save_atomic(policy(), out / "snapshots" / f"step_{step:09d}.pt")
+            for stale in sorted((out / "snapshots").glob("step_*.pt"))[:-cfg.keep_snapshots]:
+                stale.unlink()
+
+    def policy() -> dict:
+        """policy.pt's payload: what evaluation needs to act greedily (evaluation.policies.read_policy_file)."""
+        return {**agent.export(), "config": to_dict(cfg), **method.representation.policy_fields(rep),
+                "n_actions": n_actions, "method": cfg.method, "control": cfg.control, "step": step}
 
     # the loop
     obs, _ = envs.reset(seed=int(rng.integers(0, 2**30)))
@@ -427,8 +442,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
         tb.close()
     checkpoint()
     if step >= cfg.total_steps:
-        save_atomic({**agent.export(), "config": to_dict(cfg), **method.representation.policy_fields(rep),
-                     "n_actions": n_actions, "method": cfg.method, "control": cfg.control}, out / "policy.pt")
+        save_atomic(policy(), out / "policy.pt")
     envs.close()
     times["encode"] = rep.seconds
     times["env"] = times["env_and_encode"] - rep.seconds
@@ -465,11 +479,14 @@ def main(argv=None) -> int:
     ap.add_argument("--aggressive", type=float)
     ap.add_argument("--device")
     ap.add_argument("--double", dest="double_dqn", action="store_true", default=None)
+    ap.add_argument("--keep-snapshots", dest="keep_snapshots", type=int, metavar="N",
+                    help="keep the policies of the last N checkpoints in OUT/snapshots/ (choose one with "
+                         "python -m evaluation.select --run OUT)")
     ap.add_argument("--resume", action="store_true", help="require and continue OUT/checkpoint.pt")
     a = ap.parse_args(argv)
     try:
         over = {k: getattr(a, k) for k in ("scenario", "method", "control", "encoder", "vae_dir", "total_steps",
-                                           "num_envs", "seed", "aggressive", "device", "double_dqn")}
+                                           "num_envs", "seed", "aggressive", "device", "double_dqn", "keep_snapshots")}
         cfg = make_config(a.config, **over)
         summary = train(cfg, a.out, resume=True if a.resume else None)
         print(json.dumps(summary, indent=1))
