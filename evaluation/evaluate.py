@@ -410,8 +410,19 @@ def _protocol_text(cfg: dict, runs: int) -> str:
              "every run)") if cfg.get("seeds_as_runs") else ""
     return (f"{runs} run{'s' if runs != 1 else ''} of {cfg['episodes']} episode{'s' if cfg['episodes'] != 1 else ''} each{seeds}, mean ± std over the runs "
             f"(population std, ddof=0); scenario {cfg['scenario']}, {cfg['aggressive'] * 100:g} % aggressive drivers, "
-            f"control '{cfg['control']}', decision interval {_decision_s(cfg)} s, greedy policies, fixed evaluation seeds "
+            f"control '{cfg['control']}', decision interval {_decision_s(cfg)} s, {_acting(cfg)}, fixed evaluation seeds "
             f"{(cfg.get('seeds') or {}).get('formula', '2**30 + run * 100000 + episode')} (the same for every method)")
+
+
+def _acting(cfg: dict) -> str:
+    """How the rows' trained policies act, for the captions."""
+    learned = [p for p in cfg.get("policies", []) if p.get("kind") == "learned"]
+    behaviour = sorted({p["label"] for p in learned if p.get("act", "greedy") != "greedy"})
+    if not behaviour:
+        return "greedy policies"
+    greedy = " and the other trained rows greedily" if any(p["label"] not in behaviour for p in learned) else ""
+    return (f"{', '.join(behaviour)} acting as at the end of training (DQN: epsilon-greedy with the run's eps_end; "
+            f"SAC: sampling the actor){greedy}")
 
 
 def _decision_s(cfg: dict):

@@ -18,7 +18,8 @@ class CSVLog:
     """Append-only CSV of ``columns``; each :meth:`write` is on disk when it returns.
 
     ``keep_until_step``: None starts a new file (header only); an int keeps the existing rows
-    whose ``step`` is <= it (all rows are dropped if the file's header differs from ``columns``).
+    whose ``step`` is <= it. A file written with fewer of these columns (a run begun before a
+    column was added) keeps its rows, the new columns empty; rows with other columns are dropped.
     ``float_format`` (e.g. ``".6g"``) formats float values; None writes them as ``str()`` does.
     """
 
@@ -28,7 +29,7 @@ class CSVLog:
         if keep_until_step is not None and self.path.is_file():
             with self.path.open(newline="") as f:
                 rd = csv.DictReader(f)
-                if rd.fieldnames == self.columns:
+                if rd.fieldnames and "step" in rd.fieldnames and set(rd.fieldnames) <= set(self.columns):
                     rows = [r for r in rd if int(float(r["step"])) <= keep_until_step]
         with self.path.open("w", newline="") as f:
             w = csv.DictWriter(f, self.columns)

@@ -115,6 +115,13 @@ def test_mixed_density_stage_draws_each_episodes_traffic(encoders, tmp_path):
     assert {int(r["vehicles"]) for r in rows if int(r["stage"]) == 0} == {0}
     mixed = [int(r["vehicles"]) for r in rows if int(r["stage"]) == 1]
     assert len(mixed) >= 8 and set(mixed) == {0, 5}  # both counts drawn, each logged per episode
+    from sumo_bev.env import MIX_STREAM, SELF_SEED_LIMIT
+
+    seeds = [int(r["seed"]) for r in rows]  # the logged seed replays the episode: here its drawn vehicle count
+    assert len(set(seeds)) == len(seeds) and all(0 <= x < SELF_SEED_LIMIT for x in seeds)
+    began_mixed = [r for r in rows if int(r["stage"]) == 1][1:]  # the first straddled the switch: stage 0's traffic
+    assert all(int(r["vehicles"]) == [0, 5][np.random.default_rng([int(r["seed"]), MIX_STREAM]).integers(2)]
+               for r in began_mixed)
 
 
 @pytest.mark.timeout(300)

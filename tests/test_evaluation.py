@@ -132,6 +132,8 @@ def test_behaviour_mode_acts_as_training_ended_epsilon_greedy_seeded_by_the_epis
     cfg = json.loads((out / "config.json").read_text())
     assert {(p["label"], p["act"]) for p in cfg["policies"]} == {("ours", "greedy"), ("ours_behaviour", "behaviour")}
     assert {r["method"] for r in _rows(out / "results.csv")} == {"ours", "ours_behaviour"}
+    assert "ours_behaviour acting as at the end of training" in (out / "tables.md").read_text()
+    assert "the other trained rows greedily" in (out / "tables.md").read_text()
 
 
 # --------------------------------------------------------------------------------------

@@ -44,8 +44,10 @@ def test_csv_log_keeps_rows_up_to_the_resume_step(tmp_path):
     assert read_csv(path) == [{"step": str(s), "loss": format(1.0 / s, ".3g")} for s in range(1, 5)]
     CSVLog(path, ["step", "loss"], 2)                      # resumed from a checkpoint at step 2
     assert [r["step"] for r in read_csv(path)] == ["1", "2"]
-    CSVLog(path, ["step", "loss", "lr"], 2)                # other columns: the old rows cannot be kept
-    assert read_csv(path) == [] and path.read_text().strip() == "step,loss,lr"
+    CSVLog(path, ["step", "loss", "lr"], 2)                # a column added since: the rows stay, it is empty
+    assert read_csv(path) == [{"step": s, "loss": format(1.0 / int(s), ".3g"), "lr": ""} for s in ("1", "2")]
+    CSVLog(path, ["step", "td"], 2)                        # other columns: the old rows cannot be kept
+    assert read_csv(path) == [] and path.read_text().strip() == "step,td"
     raw = CSVLog(path, ["step", "loss"], None)
     raw.write({"step": 1, "loss": 1 / 3})
     assert read_csv(path) == [{"step": "1", "loss": str(1 / 3)}]

@@ -18,7 +18,7 @@ representation, agent and replay.
   episodes reaches ``success_threshold`` (and at least ``steps`` steps passed); the last
   stage never ends. A new stage applies from each env's next episode.
 * Logs: TensorBoard and ``episodes.csv`` (per episode: reward, length, success, crash,
-  red-light crossings, stage, vehicles, epsilon), ``train.csv`` (TD loss, Q, epsilon,
+  red-light crossings, stage, vehicles, epsilon, and the episode seed that replays it), ``train.csv`` (TD loss, Q, epsilon,
   steps/s). Checkpoints (``checkpoint.pt``: networks, optimiser, counters, RNG states,
   curriculum; replay buffer in ``replay.npz`` when ``save_replay``; with ``keep_snapshots = N``
   the policies of the last N checkpoints in ``snapshots/``, for evaluation.select) are written
@@ -241,8 +241,14 @@ def episode_vehicles(info: dict, i: int, default: int) -> int:
     return int(v[i])
 
 
+def episode_seed(info: dict, i: int):
+    """The seed of env i's episode that just ended (replays it: env.reset(seed=...)); "" if the env does not say."""
+    v = info.get("episode_seed")
+    return "" if v is None or v[i] is None else int(v[i])
+
+
 EPISODE_COLUMNS = ["step", "episode", "env", "reward", "length", "length_s", "success", "crash", "off_road", "timeout",
-                   "red_lights", "stage", "vehicles", "epsilon"]
+                   "red_lights", "stage", "vehicles", "epsilon", "seed"]
 TRAIN_COLUMNS = ["step", "td_loss", "q_mean", "epsilon", "stage", "vehicles", "steps_per_s", "episodes"]
 
 
@@ -394,7 +400,8 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                        "crash": int(bool(ev.get("collision", np.zeros(n))[i])),
                        "off_road": int(bool(ev.get("off_road", np.zeros(n))[i])), "timeout": int(bool(trunc[i] and not term[i])),
                        "red_lights": int(stats.get("red_lights", np.zeros(n, int))[i]), "stage": curriculum.stage,
-                       "vehicles": episode_vehicles(info, i, curriculum.vehicles), "epsilon": round(eps, 4)}
+                       "vehicles": episode_vehicles(info, i, curriculum.vehicles), "epsilon": round(eps, 4),
+                       "seed": episode_seed(info, i)}
                 ep_log.write(row)
                 for k in ("reward", "length", "success", "crash", "red_lights"):
                     tb.add_scalar(f"episode/{k}", row[k], step)
