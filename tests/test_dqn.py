@@ -361,3 +361,31 @@ def test_snapshots_of_the_last_checkpoints_and_selection_on_validation_seeds(enc
     assert json.loads((out / "selection.json").read_text())["selected"] == res["selected"]
     assert select(out, vehicles="0,3", episodes=2, env=short, progress=False) == res  # resumed: nothing re-run
     assert select_main(["--run", str(tmp_path / "empty"), "--no-progress"]) == 2
+
+
+@pytest.mark.timeout(300)
+def test_logged_seeds_are_the_reconstructed_ones_and_replay_reruns_the_last_episodes(encoders, tmp_path, capsys):
+    from evaluation.replay import main as replay_main, reconstructed_seeds, replay
+
+    out = tmp_path / "run"
+    cfg = _tiny(encoders, total_steps=300, learning_starts=100, num_envs=2, episode_length_s=3.0)
+    train(cfg, out)
+    rows = _episodes(out / "episodes.csv")
+    assert len(rows) >= 6 and {r["env"] for r in rows} == {"0", "1"}
+    assert reconstructed_seeds(rows, cfg.seed, cfg.num_envs) == [int(r["seed"]) for r in rows]  # old runs' seeds
+    got = replay(out, last=3)
+    assert [g["seed"] for g in got] == [int(r["seed"]) for r in rows[-3:]]
+    assert [r["seed"] for r in _episodes(out / "replay_greedy.csv")] == [str(g["seed"]) for g in got]
+    assert all(float(g["length_s"]) <= 3.0 + 1e-6 and int(g["success"]) + int(g["crash"]) + int(g["timeout"]) >= 1
+               for g in got)
+    # a run logged before the seed column: the seeds are reconstructed, with a warning, and the replay is the same
+    import csv as _csv
+
+    old_cols = [c for c in rows[0] if c != "seed"]
+    with (out / "episodes.csv").open("w", newline="") as f:
+        w = _csv.DictWriter(f, old_cols, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    assert replay(out, last=3) == got
+    assert "seeds reconstructed" in capsys.readouterr().err
+    assert replay_main(["--run", str(tmp_path / "none")]) == 2
