@@ -13,8 +13,9 @@ Seeds: episodes.csv's ``seed`` column. A run that logged none (begun before the 
 existed) gets them reconstructed from the trainer's seeding: the vector env is reset once
 with ``base = default_rng(cfg.seed).integers(0, 2**30)``, env i's first episode has seed
 ``base + i`` and each later one a draw ``integers(0, 2**30)`` of the env's generator (seeded
-with ``base + i``). That holds only for a run that was never resumed, which the command cannot
-check for such runs; it says so. Writes ``RUN/replay_{act}.csv`` (training's outcome beside the
+with ``base + i``). That holds only for a run that was never resumed: a run whose
+``summary.json`` says it was (``starts`` > 1, or, in older summaries, fewer steps in its last
+start than in all) is refused. Writes ``RUN/replay_{act}.csv`` (training's outcome beside the
 replay's per episode) and prints it.
 """
 from __future__ import annotations
@@ -45,6 +46,20 @@ def reconstructed_seeds(rows: list[dict], seed: int, num_envs: int) -> list[int]
     return out
 
 
+def resumed_from(summary_path: Path) -> int:
+    """The step a finished run's last start began at (0 = never resumed), from its summary.json: ``starts`` where it
+    is recorded, else steps - steps_per_s x the start's seconds (the start's own rate). FileNotFoundError without it."""
+    import json
+
+    if not summary_path.is_file():
+        raise FileNotFoundError(f"{summary_path}: not found (a finished run writes it): cannot tell whether the run "
+                                f"was resumed")
+    s = json.loads(summary_path.read_text())
+    if int(s.get("starts", 1)) > 1:
+        return -1
+    return max(0, int(round(s["steps"] - s["steps_per_s"] * s["time_s"]["total"])))
+
+
 def replay(run, last: int = 10, act: str = "greedy", device: str = "cpu") -> list[dict]:
     """Replay the last ``last`` training episodes of ``run`` (see module docstring); returns the rows written."""
     import sumo_bev
@@ -64,8 +79,12 @@ def replay(run, last: int = 10, act: str = "greedy", device: str = "cpu") -> lis
     if all(r.get("seed") not in (None, "") for r in rows):
         seeds = [int(r["seed"]) for r in rows]
     else:
-        print(f"warning: {run / 'episodes.csv'} has no seed column: seeds reconstructed from the trainer's seeding, "
-              f"valid only if the run was never resumed", file=sys.stderr)
+        resumed_at = resumed_from(run / "summary.json")
+        if resumed_at:
+            raise ValueError(f"{run}: episodes.csv has no seed column and the run was resumed ("
+                             f"{'from step ' + str(resumed_at) if resumed_at > 0 else 'starts > 1'}), so its seeds cannot be reconstructed")
+        print(f"warning: {run / 'episodes.csv'} has no seed column: seeds reconstructed from the trainer's seeding "
+              f"(the run was not resumed)", file=sys.stderr)
         seeds = reconstructed_seeds(rows, cfg.seed, cfg.num_envs)
     pol = load_policy(run / "policy.pt", device=device, act=act)
     out, env, env_vehicles = [], None, None

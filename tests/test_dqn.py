@@ -388,4 +388,8 @@ def test_logged_seeds_are_the_reconstructed_ones_and_replay_reruns_the_last_epis
         w.writerows(rows)
     assert replay(out, last=3) == got
     assert "seeds reconstructed" in capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    (out / "summary.json").write_text(json.dumps({**summary, "starts": 2}))
+    with pytest.raises(ValueError, match="was resumed"):  # another start drew other seeds
+        replay(out, last=3)
     assert replay_main(["--run", str(tmp_path / "none")]) == 2
