@@ -288,7 +288,7 @@ def table_order(labels: list[str]) -> list[str]:
 
 
 def run_episode(env, policy, seed: int, vehicles: int, aggressive: float, on_reset=None, recorder=None) -> dict:
-    """One greedy episode; returns its per-episode row (counts taken from the env's info).
+    """One episode of ``policy`` (greedy, or as its act mode says); returns its per-episode row (counts from the env's info).
 
     A privileged reference policy (one with ``attach``) is given the env after the reset.
     """
