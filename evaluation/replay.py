@@ -66,7 +66,7 @@ def replay(run, last: int = 10, act: str = "greedy", device: str = "cpu") -> lis
     from sumo_bev.config import from_dict
 
     from evaluation.evaluate import run_episode
-    from evaluation.policies import load_policy, read_policy_file
+    from evaluation.policies import load_policy
     from training.dqn import DQNConfig, env_kwargs
 
     run = Path(run)
@@ -75,7 +75,8 @@ def replay(run, last: int = 10, act: str = "greedy", device: str = "cpu") -> lis
         raise FileNotFoundError(f"{run / 'episodes.csv'}: no training episodes to replay")
     if last < 1:
         raise ValueError(f"--last must be >= 1, got {last}")
-    cfg = from_dict(DQNConfig, read_policy_file(run / "policy.pt")["config"])
+    pol = load_policy(run / "policy.pt", device=device, act=act)
+    cfg = from_dict(DQNConfig, pol.meta["config"])
     if all(r.get("seed") not in (None, "") for r in rows):
         seeds = [int(r["seed"]) for r in rows]
     else:
@@ -86,7 +87,6 @@ def replay(run, last: int = 10, act: str = "greedy", device: str = "cpu") -> lis
         print(f"warning: {run / 'episodes.csv'} has no seed column: seeds reconstructed from the trainer's seeding "
               f"(the run was not resumed)", file=sys.stderr)
         seeds = reconstructed_seeds(rows, cfg.seed, cfg.num_envs)
-    pol = load_policy(run / "policy.pt", device=device, act=act)
     out, env, env_vehicles = [], None, None
     try:
         for r, seed in list(zip(rows, seeds))[-last:]:

@@ -233,18 +233,11 @@ def env_kwargs(cfg: DQNConfig, vehicles: int) -> dict:
     return dict(scenario=cfg.scenario, vehicles=vehicles, aggressive=cfg.aggressive, control=cfg.control, **kw)
 
 
-def episode_vehicles(info: dict, i: int, default: int) -> int:
-    """Background vehicle count of env i's episode that just ended (the stage's count if the env does not say)."""
-    v = info.get("episode_vehicles")
-    if v is None or v[i] is None:
-        return int(default)
-    return int(v[i])
-
-
-def episode_seed(info: dict, i: int):
-    """The seed of env i's episode that just ended (replays it: env.reset(seed=...)); "" if the env does not say."""
-    v = info.get("episode_seed")
-    return "" if v is None or v[i] is None else int(v[i])
+def episode_value(info: dict, key: str, i: int, default):
+    """int(info[key][i]) of env i's episode that just ended (e.g. ``episode_vehicles``: its background vehicle count;
+    ``episode_seed``: its seed, which replays it with env.reset(seed=...)); ``default`` if the env does not say."""
+    v = info.get(key)
+    return default if v is None or v[i] is None else int(v[i])
 
 
 EPISODE_COLUMNS = ["step", "episode", "env", "reward", "length", "length_s", "success", "crash", "off_road", "timeout",
@@ -400,8 +393,8 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                        "crash": int(bool(ev.get("collision", np.zeros(n))[i])),
                        "off_road": int(bool(ev.get("off_road", np.zeros(n))[i])), "timeout": int(bool(trunc[i] and not term[i])),
                        "red_lights": int(stats.get("red_lights", np.zeros(n, int))[i]), "stage": curriculum.stage,
-                       "vehicles": episode_vehicles(info, i, curriculum.vehicles), "epsilon": round(eps, 4),
-                       "seed": episode_seed(info, i)}
+                       "vehicles": episode_value(info, "episode_vehicles", i, int(curriculum.vehicles)),
+                       "epsilon": round(eps, 4), "seed": episode_value(info, "episode_seed", i, "")}
                 ep_log.write(row)
                 for k in ("reward", "length", "success", "crash", "red_lights"):
                     tb.add_scalar(f"episode/{k}", row[k], step)
