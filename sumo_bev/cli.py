@@ -111,6 +111,11 @@ def _parser_for(tp):
             except ValueError:
                 return text
         return number
+    if typing.get_origin(tp) in (list, tuple):
+        def listed(text: str):
+            v = _yaml_value(text)
+            return v if isinstance(v, list) or v is NONE else [v]
+        return listed
     return _yaml_value
 
 

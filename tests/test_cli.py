@@ -70,3 +70,8 @@ def test_a_bad_value_is_a_named_config_error():
     _, a = _parse(["--seed", "abc"])
     with pytest.raises(ConfigError, match="seed"):
         from_dict(Cfg, config_overrides(a, Cfg))
+
+
+def test_one_list_item_without_a_comma_is_a_list():
+    _, a = _parse(["--hidden", "32"])
+    assert config_overrides(a, Cfg) == {"hidden": [32]}

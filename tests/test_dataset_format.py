@@ -13,7 +13,8 @@ import pytest
 
 from sumo_bev import dataset_format as fmt
 from sumo_bev.config import to_dict
-from sumo_bev.dataset import DatasetConfig, build, build_shard, close_runners, inspect, main
+from sumo_bev.dataset import DatasetConfig, build, build_shard, close_runners, inspect
+from sumo_bev.dataset.__main__ import main
 from sumo_bev.scenario import NETS_DIR
 from training.data import BEVDataset
 from training.synthetic import write_synthetic_dataset
