@@ -103,7 +103,7 @@ reproduce: $(STAMP)
 	$(PY) -m evaluation.pipeline --profile $(PROFILE) --root $(ROOT) --device $(DEVICE) $(if $(JOBS),--jobs $(JOBS))
 
 bench: $(STAMP)
-	$(PY) -m training.bench --json
+	$(PY) -m benchmarks --json
 
 clean:
 	rm -rf runs/demo .pytest_cache

@@ -1,11 +1,6 @@
-"""Speed benchmark of the learning code: the ``vae``, ``agent`` and ``methods`` sections, beside what they measure.
+"""The learning sections: the ``vae``, ``agent`` and ``methods`` benchmarks, beside what they measure.
 
-    python -m training.bench --json [--only agent] [--steps N]      # make bench: every section
-
-Registers its sections in :mod:`sumo_bev.bench` (whose ``results`` and ``dataset`` sections
-measure the simulator and the dataset builder) and runs that module's CLI, so ``make bench``
-prints one JSON object with all of them and ``--only NAME`` picks any one. ``sumo_bev``
-itself imports nothing from ``training``: the layers point one way.
+    python -m benchmarks --json [--only agent] [--steps N]      # make bench: every section
 
 vae      CPU-profile VAE training img/s with the real loader vs tensors in memory; encoder latency.
 agent    closed-loop training speed of ``ours`` on intersection5 at 100 vehicles: agent
@@ -17,13 +12,12 @@ methods  the cost of each method of :data:`COST_METHODS` (ours, dqn_cnn_e2e, sac
 from __future__ import annotations
 
 import shutil
-import sys
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-from sumo_bev import bench as core
-from sumo_bev.bench import PartTimer, log, measure_raw, section
+from .core import PartTimer, _round, log, section
+from .sim import measure_raw
 
 
 @section("vae")
@@ -31,7 +25,7 @@ def vae_section(args) -> dict:
     """CPU-profile VAE training img/s with the real loader vs tensors in memory; encoder latency."""
     from training.vae import bench as vae_bench
 
-    return core._round(vae_bench())
+    return _round(vae_bench())
 
 
 @contextmanager
@@ -133,11 +127,3 @@ def methods_section(args) -> dict:
                        "gradient_updates_per_s = gradient steps per "
                        "second of update time (replay sampling included); share.dqn_update = the update's share of the run")
     return out
-
-
-def main(argv=None) -> int:
-    return core.main(argv, prog="python -m training.bench")
-
-
-if __name__ == "__main__":
-    sys.exit(main())
