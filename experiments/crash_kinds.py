@@ -10,9 +10,9 @@ crossing traffic). A crash is then classed:
 * ``ego hits leader`` : the other is ahead (x > 0) and heads the same way;
 * ``crossing`` : any other angle (a side or angled impact at a junction).
 
-    PYTHONPATH=. python docs/results/agents/scripts/crashes.py runs/diag/plan90k/seed0/policy.pt \
+    python experiments/crash_kinds.py runs/diag/plan90k/seed0/policy.pt \
         --episodes 50 --out runs/diag/crashes_plan90k_s0.csv
-    PYTHONPATH=. python docs/results/agents/scripts/crashes.py --privileged runs/diag/priv/seed0/policy.pt ...
+    python experiments/crash_kinds.py --privileged runs/diag/priv/seed0/policy.pt ...
 """
 from __future__ import annotations
 

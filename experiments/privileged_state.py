@@ -7,7 +7,7 @@ speed of the vehicle ahead in the route corridor, gap to a predicted crossing co
 its flag. If this agent meets the bars where `ours` does not, the representation (not the
 RL) is what is missing. Runs in-process (num_envs 1 only).
 
-    python docs/results/agents/scripts/privileged.py --config training/configs/cpu_speed.yaml \
+    python experiments/privileged_state.py --config training/configs/cpu_speed.yaml \
         --encoder runs/cpu/vae_bal_s0/rec_plan_pred/vae.pt --seed 0 --out runs/diag/priv/seed0
 """
 from __future__ import annotations

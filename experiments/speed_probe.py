@@ -6,7 +6,7 @@ frames; reports R^2 and the mean absolute error on the rest, what the probe read
 ego stands (< 0.3 m/s), and the same errors for the speed read from the BEV's ego_history channel
 (training/affordances.py ``BEVAffordances.speed``: a mean over the last 1.5 s, so it lags).
 
-    PYTHONPATH=. python docs/results/agents/scripts/speed_probe.py runs/cpu/vae_bal_s0/rec_plan_pred/vae.pt \
+    python experiments/speed_probe.py runs/cpu/vae_bal_s0/rec_plan_pred/vae.pt \
         --scenario roundabout --aggressive 0.2
 """
 from __future__ import annotations

@@ -6,7 +6,7 @@ with the same cosine schedule, 8 epochs, plain per-pixel BCE; validation IoU of 
 1,024 evenly spaced validation frames after each epoch. If this model, which is free of the VAE's 20-d bottleneck,
 stays below an IoU of 0.70, the bar is above what one frame of this BEV tells about the traffic in 2 s.
 
-    PYTHONPATH=. python docs/results/vae/scripts/unet_bound.py --out runs/exp11/unet [--width 16] [--seed 0]
+    python experiments/pred_unet_bound.py --out runs/exp11/unet [--width 16] [--seed 0]
 
 Writes OUT/val.csv (epoch, step, pred_iou, pred_nll, seconds) and OUT/summary.json.
 """

@@ -1,16 +1,21 @@
 """Linear probes from mu: signal state on the route ahead (red vs not), ego speed, on validation episodes.
 
+    python experiments/vae_linear_probes.py runs/cpu/vae/rec_plan_pred/vae.pt [--data runs/cpu/data]
+
 Label: the BEV's tl_red (vs tl_green/tl_yellow) pixels that lie on the route channel in the 32 rows ahead of the ego.
 Also ridge R^2 of each BEV affordance reading (training/affordances.py: exp(-d / scale) of the free / trail / stop
 distances ahead, speed / 10 m/s), i.e. how much of what the driving agents read off the BEV a linear map of mu keeps.
 """
-import sys, torch, numpy as np
+import argparse
+
+import torch
+
 from sumo_bev import channels as ch
 from training.data import BEVDataset, split_episodes
 from training.affordances import NAMES, BEVAffordances
 from sumo_bev.config import BEVConfig, EgoConfig
 from training.vae import load_vae
-torch.set_num_threads(1)
+
 
 def fit_logreg(x, y, steps=500):
     w = torch.zeros(x.shape[1], requires_grad=True); b = torch.zeros(1, requires_grad=True)
@@ -20,9 +25,14 @@ def fit_logreg(x, y, steps=500):
     opt.step(closure)
     return w.detach(), b.detach()
 
-if __name__ == "__main__":
-    model, cfg = load_vae(sys.argv[1])[:2]
-    ds = BEVDataset("runs/cpu/data", keys=("bev", "speed"))
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("vae", help="vae.pt of the VAE whose mu is probed")
+    ap.add_argument("--data", default="runs/cpu/data", help="the BEV dataset (its episodes are split 50/50, seed 123)")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    model, cfg = load_vae(a.vae)[:2]
+    ds = BEVDataset(a.data, keys=("bev", "speed"))
     tr_eps, va_eps = split_episodes(ds.episodes, 0.5, 123, 1.0)
     res = {}
     feats = {}
@@ -53,4 +63,8 @@ if __name__ == "__main__":
     B = torch.linalg.solve(X.T @ X + 1e-2 * torch.eye(X.shape[1]), X.T @ atr)
     r2_aff = 1 - ((Xt @ B - ate) ** 2).mean(0) / ate.var(0)
     aff_txt = " ".join(f"{n} R2 {float(v):.3f}" for n, v in zip(NAMES, r2_aff))
-    print(f"{sys.argv[1]}: signal frames test {len(yte)} red share {float(yte.mean()):.3f} probe acc {acc:.3f} (majority {maj:.3f}); speed R2 {r2:.3f}; readings: {aff_txt}", flush=True)
+    print(f"{a.vae}: signal frames test {len(yte)} red share {float(yte.mean()):.3f} probe acc {acc:.3f} (majority {maj:.3f}); speed R2 {r2:.3f}; readings: {aff_txt}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
