@@ -29,13 +29,14 @@ HEADS_NAME = $(subst $(comma),_,$(HEADS))
 POLICIES = $(or $(wildcard runs/rl/$(SCENARIO)/$(METHOD)/seed*/policy.pt),$(wildcard models/$(SCENARIO)/$(METHOD)/seed*/policy.pt))
 GEN_POLICIES = $(or $(wildcard runs/rl/intersection5/$(METHOD)/seed*/policy.pt),$(wildcard models/intersection5/$(METHOD)/seed*/policy.pt))
 
-.PHONY: help setup nets test demo demo-env bench clean dataset train-vae train-rl evaluate generalise curves reproduce
+.PHONY: help setup nets test demo demo-env bench docs clean dataset train-vae train-rl evaluate generalise curves reproduce
 
 help:
-	@echo "make setup   - create $(VENV) and install sumo-bev with SUMO, torch, test tools, ray and stable-baselines3"
+	@echo "make setup   - create $(VENV) and install sumo-bev with SUMO, torch, test tools, ray, stable-baselines3 and mkdocs"
 	@echo "make test    - set up if needed, then run the test suite (real SUMO)"
 	@echo "make demo    - set up if needed, then record a short episode under runs/demo/"
 	@echo "make bench   - set up if needed, then print the speed benchmark as JSON"
+	@echo "make docs    - set up if needed, then build the documentation site into site/ (strict)"
 	@echo "make nets    - build (netconvert) and check the shipped scenarios"
 	@echo "make dataset [FRAMES=20000 WORKERS=2 EXECUTOR=local|ray]  - BEV dataset under $(DATA)"
 	@echo "make train-vae [HEADS=rec,plan,pred PROFILE=cpu|paper]    - multi-head VAE under runs/vae/<heads>"
@@ -48,7 +49,7 @@ help:
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test,ray,sb3]'
+	$(PY) -m pip install --quiet -e '.[test,ray,sb3,docs]'
 	$(MAKE) --no-print-directory nets
 	touch $(STAMP)
 
@@ -104,6 +105,9 @@ reproduce: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m training.bench --json
+
+docs: $(STAMP)
+	$(PY) -m mkdocs build --strict -d site
 
 clean:
 	rm -rf runs/demo .pytest_cache
