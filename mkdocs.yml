@@ -16,6 +16,9 @@ theme:
   palette:
     primary: indigo
 
+extra_css:
+  - stylesheets/extra.css
+
 markdown_extensions:
   - tables
   - admonition
