@@ -49,10 +49,9 @@ not_in_nav: |
   /results/**/tables.md
   /results/**/*_tables.md
   /results/vae/vae_heads.md
-  /results/*/scripts/*.md
 
-# Files left out of the built site: model checkpoints under results/reproduce/ (tens of MB, for
-# `make reproduce` to resume from, not for a web page; no page links them).
+# Files left out of the built site: checkpoints (none are tracked under docs/, tests/test_repo_size.py
+# holds that; a local `make reproduce` into docs/ would write some).
 exclude_docs: |
   *.pt
 
@@ -82,6 +81,7 @@ nav:
       - "ours_aff: reading the gaps from the BEV": results/ours-aff.md
       - Generated reports:
           - The CPU run's report: results/reproduce/cpu/README.md
+          - Its checkpoints (not in the repository): results/reproduce/cpu/checkpoints.md
           - Diagnostics: results/reproduce/cpu/diagnostics/README.md
       - Lab notes (archive):
           - Notes archive: results/notes.md

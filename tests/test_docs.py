@@ -41,12 +41,12 @@ ARCHIVE = (                                       # lab notes kept as written: o
     "docs/results/methods/README.md",
     "docs/results/previous_protocol/README.md",
 )
-ARCHIVE_DIRS = ("docs/results/agents/scripts/",)  # the lab notes' command list (commands.md)
+ARCHIVE_DIRS = ()
 
 # Modules the docs already name by their name after the code restructuring (see the code map) that do not
 # exist under that name yet. `--help` failing for one of these is an expected failure (xfail), not a pass and
 # not a skip; every other module must answer --help. Empty this list once the restructuring is merged.
-PENDING_RENAME = {"training.train", "evaluation.rerun", "benchmarks", "experiments"}
+PENDING_RENAME = {"training.train", "evaluation.rerun"}
 
 MAKE_RE = re.compile(r"^make\s+[\w\[]")   # `make TARGET ...` (a bare `make` in prose names nothing)
 PY_RE = re.compile(r"^python3? -m [A-Za-z_][\w.]*")
