@@ -30,19 +30,20 @@ def training_scenarios(policies) -> dict:
     return out
 
 
-def _title(trained: dict, scenario) -> str:
+def generalisation_title(trained: dict, scenario) -> str:
+    """The tables' title: where the policies were trained (``trained``: policy -> scenario) and where evaluated."""
     srcs = sorted({str(s) for s in trained.values() if s})
     return f"Generalisation: trained on {', '.join(srcs) or '?'}, evaluated on {scenario} without further training"
 
 
 def generalise(policies, out, scenario: str = "intersection4", **kw) -> dict:
-    """:func:`evaluation.evaluate.evaluate` on the held-out scenario with Table IV-shaped tables."""
-    from evaluation.evaluate import evaluate
+    """:func:`evaluation.episodes.evaluate` on the held-out scenario with Table IV-shaped tables."""
+    from evaluation.episodes import evaluate
 
     trained = training_scenarios(policies)
     extra = {"generalisation": {"evaluated_on": str(scenario), "trained_on": trained}}
-    return evaluate(policies, out, scenario=scenario, style="generalise", title=_title(trained, scenario),
-                    extra_config=extra, **kw)
+    return evaluate(policies, out, scenario=scenario, style="generalise",
+                    title=generalisation_title(trained, scenario), extra_config=extra, **kw)
 
 
 def main(argv=None) -> int:
@@ -57,7 +58,7 @@ def main(argv=None) -> int:
     if same:
         print(f"warning: {', '.join(same)} {'was' if len(same) == 1 else 'were'} trained on {a.scenario} itself: "
               f"this is not a generalisation test", file=sys.stderr)
-    title = _title(trained, a.scenario)
+    title = generalisation_title(trained, a.scenario)
     extra = {"generalisation": {"evaluated_on": str(a.scenario), "trained_on": trained}}
     return run_cli(a, style="generalise", title=title, extra_config=extra)
 

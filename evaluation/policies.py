@@ -114,7 +114,7 @@ class ScriptedPolicy:
 class ReferencePolicy:
     """A privileged reference driver: ``rule`` (sumo_bev.drivers.RuleDriver) or ``autopilot`` (SUMO drives the ego).
 
-    Needs the env: ``attach(env)`` after every reset (evaluation.evaluate.run_episode does it).
+    Needs the env: ``attach(env)`` after every reset (evaluation.episodes.run_episode does it).
     """
 
     def __init__(self, name: str, control: str = "speed", ego: EgoConfig | None = None, label: str | None = None):

@@ -3,7 +3,10 @@
 It puts the run's Tables I-IV next to the paper's numbers (:mod:`evaluation.paper_numbers`) row
 by row, links the full tables, the learning curves, Fig. 9 and the recordings, and states the
 profile, the commit, the seeds and the wall time of every stage (``units.csv``). A cell
-whose evaluation has not run yet reads "not run yet"; nothing is filled in by hand.
+whose evaluation has not run yet reads "not run yet"; nothing is filled in by hand. It reads the
+run's plan (:mod:`evaluation.pipeline.plan`: which units there are, which have finished) and the
+finished files (summaries, ``units.csv``, training logs, recordings); it runs nothing, and needs no
+model file (a published copy of a run, without its dataset and ``.pt`` files, gives the same report).
 
     python -m evaluation.report --profile cpu --root docs/results/reproduce/cpu
 """
@@ -17,7 +20,10 @@ from pathlib import Path
 
 from sumo_bev.csvio import read_csv
 
-from .paper_numbers import TABLES
+from .paper_numbers import paper_tables
+from .pipeline.plan import agent_finished, curve_dir, dataset_size_methods, finished_units, plan, read_units
+from .pipeline.profiles import load_profile, profile_names
+from .protocol import gif_name
 
 METRIC_TITLES = {"crash_pct": "crash %", "success_pct": "success %", "red_light_pct": "red-light passing %"}
 STAGE_NAMES = {"dataset": "dataset", "vae": "VAEs", "figures": "Fig. 9", "rl": "agents", "eval": "Tables I-III",
@@ -45,7 +51,7 @@ def _cell(row: dict | None, metric: str) -> str:
 
 def side_by_side(summary: dict, scenario: str, methods, references, vehicles, metric: str) -> list[str]:
     """Markdown rows: method | paper at each vehicle count | sumo-bev at each vehicle count."""
-    paper = TABLES.get((scenario, metric), {})
+    paper = paper_tables().get((scenario, metric), {})
     vs = [v for v in vehicles if metric != "red_light_pct" or v == max(vehicles)]
     head = ("| method | " + " | ".join(f"paper {v}" for v in vs) + " | "
             + " | ".join(f"sumo-bev {v}" for v in vs) + " |")
@@ -60,7 +66,7 @@ def side_by_side(summary: dict, scenario: str, methods, references, vehicles, me
 
 def orderings(summary: dict, scenario: str, methods, vehicles, metric: str) -> list[str]:
     """One line per vehicle count: the paper's and this run's order of the methods both have, best first."""
-    paper = TABLES.get((scenario, metric), {})
+    paper = paper_tables().get((scenario, metric), {})
     better_low = metric != "success_pct"
     out = []
     for v in vehicles:
@@ -88,7 +94,8 @@ def _runs_text(summary: dict) -> str:
 
 def end_of_training(runs_dir: Path, scenario: str, methods, total_steps: int, share: float = 0.2) -> list[str]:
     """Markdown rows: each method's training episodes that ended in the last ``share`` of its decisions (the
-    curves' final stretch), success / crash / timeout % as mean ± std over its finished seeds (population std)."""
+    curves' final stretch), success / crash / timeout % as mean ± std over its finished seeds (population std).
+    A seed has finished when it wrote its policy.pt or (a published copy, without it) its summary.json says so."""
     import numpy as np
 
     lo = (1.0 - share) * total_steps
@@ -96,7 +103,7 @@ def end_of_training(runs_dir: Path, scenario: str, methods, total_steps: int, sh
     for m in methods:
         per_seed, n_eps = [], 0
         for d in sorted((runs_dir / scenario / m).glob("seed*")):
-            if not ((d / "policy.pt").is_file() and (d / "episodes.csv").is_file()):
+            if not (((d / "policy.pt").is_file() or agent_finished(d, total_steps)) and (d / "episodes.csv").is_file()):
                 continue  # still training
             rows = [r for r in read_csv(d / "episodes.csv") if float(r["step"]) > lo]
             if rows:
@@ -113,8 +120,6 @@ def end_of_training(runs_dir: Path, scenario: str, methods, total_steps: int, sh
 
 def recording_rows(root: Path) -> list[str]:
     """Markdown rows: every recorded episode under ``eval/recordings_<scenario>/`` with its outcome and its GIF."""
-    from evaluation.evaluate import gif_name
-
     out = []
     for folder in sorted(root.glob("eval/recordings_*")):
         for r in read_csv(folder / "episodes.csv"):
@@ -131,10 +136,8 @@ def recording_rows(root: Path) -> list[str]:
 
 
 def stage_times(root: Path) -> list[str]:
-    from evaluation.pipeline import _read_units
-
     stages: dict = {}
-    for r in _read_units(root / "units.csv").values():  # rows of older runs read as one start
+    for r in read_units(root / "units.csv").values():  # rows of older runs read as one start
         s = stages.setdefault(r["unit"].split("/")[0], {"done": 0, "stopped": 0, "failed": 0, "wall": 0.0,
                                                          "starts": 0, "start": [], "end": []})
         s[r["status"] if r["status"] in ("done", "stopped") else "failed"] += 1
@@ -152,12 +155,13 @@ def stage_times(root: Path) -> list[str]:
     return out
 
 
-def write_report(profile, root) -> str:
-    from evaluation.pipeline import curve_dir, dataset_size_methods, is_done, plan
+def write_report(profile, root, when: float | None = None, commit: str | None = None) -> str:
+    """Write ``<root>/README.md`` from the plan of ``profile`` and the finished files under ``root``; returns its path.
 
+    when (epoch seconds, default now) and commit (default the checkout's HEAD) are the stamp of its first lines."""
     root = Path(root)
     units = plan(profile, root)
-    done = {u.key for u in units if is_done(u)}
+    done = finished_units(units, root)
     per_stage: dict = {}
     for u in units:
         d = per_stage.setdefault(u.stage, [0, 0])
@@ -165,7 +169,8 @@ def write_report(profile, root) -> str:
         d[1] += 1
     lines = [f"# The paper's experiments, profile `{profile.name}`", "",
              f"Produced by `python -m evaluation.pipeline --profile {profile.name} --root {root.as_posix()}` "
-             f"(report rebuilt {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} at commit {_commit()}). "
+             f"(report rebuilt {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime(when))} "
+             f"at commit {commit or _commit()}). "
              "Every number below is read from the files of this folder; a cell that says \"not run yet\" has no "
              "finished evaluation.", ""]
     if profile.description:
@@ -244,13 +249,11 @@ def write_report(profile, root) -> str:
 
 
 def main(argv=None) -> int:
-    from evaluation.pipeline import PROFILES
-
     ap = argparse.ArgumentParser(prog="python -m evaluation.report", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
+    ap.add_argument("--profile", choices=profile_names(), default="cpu")
     ap.add_argument("--root", required=True)
     a = ap.parse_args(argv)
-    print(write_report(PROFILES[a.profile], a.root))
+    print(write_report(load_profile(a.profile), a.root))
     return 0
 
 

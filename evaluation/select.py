@@ -29,7 +29,8 @@ from sumo_bev.atomic import replacing, write_json
 from sumo_bev.config import ConfigError, parse_sets
 from sumo_bev.procs import WorkerDied
 
-from evaluation.evaluate import EVAL_SEED_BASE, add_protocol_args, evaluate
+from evaluation.episodes import evaluate
+from evaluation.protocol import EVAL_SEED_BASE, add_protocol_args
 
 VALIDATION_SEED_BASE = EVAL_SEED_BASE + 2**29
 
@@ -63,7 +64,7 @@ def score(summary: list[dict], label: str) -> tuple[float, float]:
 def select(run, scenario: str | None = None, aggressive: float | None = None, vehicles=(10, 50, 100), runs: int = 1,
            episodes: int = 30, seed_base: int = VALIDATION_SEED_BASE, **kw) -> dict:
     """Evaluate the candidates of ``run`` (see module docstring) and choose one; returns selection.json's content.
-    ``kw`` goes to :func:`evaluation.evaluate.evaluate` (env, device, workers, progress, ...)."""
+    ``kw`` goes to :func:`evaluation.episodes.evaluate` (env, device, workers, progress, ...)."""
     from evaluation.policies import read_policy_file
 
     run = Path(run)

@@ -271,7 +271,8 @@ def test_autopilot_drives_the_ego_along_the_route(make_env):
 
 
 def test_evaluate_seed_base_changes_episodes_and_stays_deterministic(tmp_path):
-    from evaluation.evaluate import evaluate, read_csv
+    from evaluation.episodes import evaluate
+    from sumo_bev.csvio import read_csv
 
     kw = dict(vehicles=[10], runs=1, episodes=2, aggressive=0.5, control="speed",
               env={"sim": {"episode_length_s": 8.0, "warmup_s": 3.0}}, progress=False)
@@ -332,7 +333,8 @@ def test_shipped_models_load_and_act(monkeypatch, tmp_path):
 
 
 def test_evaluate_seeds_as_runs_puts_one_seed_on_each_run(tmp_path):
-    from evaluation.evaluate import evaluate, read_csv
+    from evaluation.episodes import evaluate
+    from sumo_bev.csvio import read_csv
 
     kw = dict(vehicles=[0], episodes=1, aggressive=0.0, control="speed",
               env={"sim": {"episode_length_s": 4.0, "warmup_s": 1.0}}, progress=False)

@@ -338,8 +338,8 @@ def test_shipped_training_configs_load_and_check():
 
 @pytest.mark.timeout(300)
 def test_snapshots_of_the_last_checkpoints_and_selection_on_validation_seeds(encoders, tmp_path):
-    from evaluation.evaluate import EVAL_SEED_BASE
     from evaluation.policies import load_policy
+    from evaluation.protocol import EVAL_SEED_BASE
     from evaluation.select import VALIDATION_SEED_BASE, main as select_main, select
 
     out = tmp_path / "run"
@@ -364,8 +364,8 @@ def test_snapshots_of_the_last_checkpoints_and_selection_on_validation_seeds(enc
 
 
 @pytest.mark.timeout(300)
-def test_logged_seeds_are_the_reconstructed_ones_and_replay_reruns_the_last_episodes(encoders, tmp_path, capsys):
-    from evaluation.replay import main as replay_main, reconstructed_seeds, replay
+def test_logged_seeds_are_the_reconstructed_ones_and_rerun_drives_the_last_episodes_again(encoders, tmp_path, capsys):
+    from evaluation.rerun import main as rerun_main, reconstructed_seeds, rerun
 
     out = tmp_path / "run"
     cfg = _tiny(encoders, total_steps=300, learning_starts=100, num_envs=2, episode_length_s=3.0)
@@ -373,12 +373,12 @@ def test_logged_seeds_are_the_reconstructed_ones_and_replay_reruns_the_last_epis
     rows = _episodes(out / "episodes.csv")
     assert len(rows) >= 6 and {r["env"] for r in rows} == {"0", "1"}
     assert reconstructed_seeds(rows, cfg.seed, cfg.num_envs) == [int(r["seed"]) for r in rows]  # old runs' seeds
-    got = replay(out, last=3)
+    got = rerun(out, last=3)
     assert [g["seed"] for g in got] == [int(r["seed"]) for r in rows[-3:]]
     assert [r["seed"] for r in _episodes(out / "replay_greedy.csv")] == [str(g["seed"]) for g in got]
     assert all(float(g["length_s"]) <= 3.0 + 1e-6 and int(g["success"]) + int(g["crash"]) + int(g["timeout"]) >= 1
                for g in got)
-    # a run logged before the seed column: the seeds are reconstructed, with a warning, and the replay is the same
+    # a run logged before the seed column: the seeds are reconstructed, with a warning, and the rerun is the same
     import csv as _csv
 
     old_cols = [c for c in rows[0] if c != "seed"]
@@ -386,10 +386,10 @@ def test_logged_seeds_are_the_reconstructed_ones_and_replay_reruns_the_last_epis
         w = _csv.DictWriter(f, old_cols, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
-    assert replay(out, last=3) == got
+    assert rerun(out, last=3) == got
     assert "seeds reconstructed" in capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
     (out / "summary.json").write_text(json.dumps({**summary, "starts": 2}))
     with pytest.raises(ValueError, match="was resumed"):  # another start drew other seeds
-        replay(out, last=3)
-    assert replay_main(["--run", str(tmp_path / "none")]) == 2
+        rerun(out, last=3)
+    assert rerun_main(["--run", str(tmp_path / "none")]) == 2

@@ -19,8 +19,10 @@ import pytest
 import torch
 
 from conftest import ACCEL, BRAKE, S_ACCEL, S_BRAKE, ahead_of_ego, park_vehicle
-from evaluation.evaluate import (EPISODE_COLUMNS, RESULT_COLUMNS, SUMMARY_COLUMNS, eval_seed, evaluate,
-                                 main as evaluate_main, run_metrics)
+from evaluation.episodes import evaluate
+from evaluation.evaluate import main as evaluate_main
+from evaluation.protocol import EPISODE_COLUMNS, RESULT_COLUMNS, eval_seed
+from evaluation.tables import SUMMARY_COLUMNS, run_metrics
 from evaluation.policies import LearnedPolicy, ScriptedPolicy, load_policy
 
 pytestmark = pytest.mark.usefixtures("one_simulation", "one_torch_thread")  # beside SUMO, more threads only spin
@@ -454,7 +456,7 @@ def test_a_dead_worker_is_named_with_its_unit_and_seed_and_nothing_hangs(tmp_pat
 def test_table_rows_follow_the_method_registry_then_the_references_however_they_were_added():
     """An evaluation folder filled over several calls (references first, a baseline later) still lists the paper's
     agent and its baselines first, then the reference rows, then other labels in the order given."""
-    from evaluation.evaluate import table_order
+    from evaluation.tables import table_order
 
     assert table_order(["rule", "dqn_cnn_e2e", "mine", "always_brake", "autopilot", "dqn_rec", "ours", "rule"]) == \
         ["ours", "dqn_rec", "dqn_cnn_e2e", "rule", "autopilot", "always_brake", "mine"]

@@ -6,12 +6,14 @@ from pathlib import Path
 
 import pytest
 
-from evaluation.pipeline import PIXEL_METHODS, PROFILES, Profile, is_done, load_profile, plan, run
+from evaluation.pipeline import Profile, is_done, load_profile, plan, profile_names
+from evaluation.pipeline.plan import learns_from_pixels
+from evaluation.pipeline.runner import run
 from sumo_bev.config import to_dict, write_yaml
 
 
 def test_cpu_profile_plan_covers_every_experiment_in_a_useful_order(tmp_path):
-    prof = PROFILES["cpu"]
+    prof = load_profile("cpu")
     units = plan(prof, tmp_path)
     keys = [u.key for u in units]
     assert len(keys) == len(set(keys))
@@ -32,8 +34,8 @@ def test_cpu_profile_plan_covers_every_experiment_in_a_useful_order(tmp_path):
         if u.kind == "rl":
             cfg = u.args["config"]
             assert cfg["total_steps"] == prof.rl_steps and cfg["control"] == "speed"
-            assert cfg.get("train_every") == (4 if cfg["method"] in PIXEL_METHODS else None)
-            assert cfg.get("batch_size") == (32 if cfg["method"] in PIXEL_METHODS else None)
+            assert cfg.get("train_every") == (4 if learns_from_pixels(cfg["method"]) else None)
+            assert cfg.get("batch_size") == (32 if learns_from_pixels(cfg["method"]) else None)
     ev = by["eval/intersection5/ours"]
     assert ev.deps == [f"rl/intersection5/ours/seed{s}" for s in prof.seeds] and ev.args["episodes"] == prof.eval_episodes
     assert by["eval/roundabout/rule"].deps == []
@@ -53,13 +55,47 @@ def test_cpu_profile_plan_covers_every_experiment_in_a_useful_order(tmp_path):
 
 
 def test_profiles_survive_their_yaml_and_bad_methods_are_named(tmp_path):
-    for name, prof in PROFILES.items():
+    for name in profile_names():
+        prof = load_profile(name)
         write_yaml(to_dict(prof), tmp_path / f"{name}.yaml")
         assert load_profile(tmp_path / f"{name}.yaml") == prof
     bad = Profile(name="x", frames=1, vae_profile="cpu", vae_max_steps=1, table_methods=["ours", "dqn_best"],
                   scenarios=["intersection5"], seeds=[0], rl_steps=1, curriculum=[])
     with pytest.raises(ValueError, match="dqn_best"):
         plan(bad, tmp_path)
+
+
+def test_profile_files_are_validated_with_named_errors(tmp_path):
+    """A profile names methods as data; a name the registry does not know, or a field that does not exist, is a
+    ConfigError naming the file and the field; so is a profile that is neither shipped nor a file."""
+    from sumo_bev.config import ConfigError
+
+    good = to_dict(load_profile("demo"))
+    for change, field_name in (({"ablation_methods": ["ours", "dqn_best"]}, "ablation_methods"),
+                               ({"method_overrides": {"dqn_magic": {"batch_size": 8}}}, "method_overrides"),
+                               ({"fractions": {"half": 0.5}}, "fraction_method"),
+                               ({"jobz": 2}, "jobz")):
+        write_yaml({**good, **change}, tmp_path / "p.yaml")
+        with pytest.raises(ConfigError, match=rf"p\.yaml.*{field_name}"):
+            load_profile(tmp_path / "p.yaml")
+    with pytest.raises(ConfigError, match="unknown profile 'nope': choose one of cpu, demo, paper"):
+        load_profile("nope")
+
+
+def test_the_papers_numbers_are_data_checked_against_the_method_registry(tmp_path):
+    from sumo_bev.config import ConfigError
+
+    from evaluation.paper_numbers import load_paper_numbers, paper_tables
+
+    tables = paper_tables()
+    assert tables[("intersection5", "success_pct")]["ours"][10] == (84.7, 3.4)  # Table II
+    assert set(tables[("intersection4", "red_light_pct")]["curl"]) == {100}  # Table IV: 100 cars only
+    (tmp_path / "n.yaml").write_text("roundabout:\n  crash_pct:\n    dqn_best: {10: [1, 2]}\n")
+    with pytest.raises(ConfigError, match=r"n\.yaml: roundabout\.crash_pct\.dqn_best: unknown method"):
+        load_paper_numbers(tmp_path / "n.yaml")
+    (tmp_path / "n.yaml").write_text("roundabout:\n  crash_pct:\n    ours: {10: [1]}\n")
+    with pytest.raises(ConfigError, match=r"ours\.10: expected a vehicle count and \[mean, std\]"):
+        load_paper_numbers(tmp_path / "n.yaml")
 
 
 TINY = Profile(
@@ -106,7 +142,8 @@ def test_tiny_profile_runs_every_stage_in_child_processes_and_resumes(tmp_path):
 def test_a_unit_runs_once_at_a_time_and_a_dead_holders_lock_is_taken_over(tmp_path):
     import subprocess
 
-    from evaluation.pipeline import Unit, UnitBusy, _lock_path, run_unit, unit_holder
+    from evaluation.pipeline import Unit
+    from evaluation.pipeline.runner import UnitBusy, _lock_path, run_unit, unit_holder
 
     unit = Unit("figures/latent", "latent", {"vae": str(tmp_path / "missing" / "vae.pt"), "data": str(tmp_path),
                                               "out": str(tmp_path / "fig")})
@@ -136,11 +173,12 @@ def test_a_stopped_pipeline_stops_its_children(tmp_path):
     import sys
     import time
 
-    from evaluation.pipeline import _lock_path
+    from evaluation.pipeline.runner import _lock_path
 
     write_yaml(to_dict(TINY), tmp_path / "tiny.yaml")
     root = tmp_path / "run"
-    code = ("import signal, sys; from evaluation.pipeline import _exit_on_sigterm, load_profile, run; "
+    code = ("import signal, sys; from evaluation.pipeline import load_profile; "
+            "from evaluation.pipeline.runner import _exit_on_sigterm, run; "
             "signal.signal(signal.SIGTERM, _exit_on_sigterm); run(load_profile(sys.argv[1]), sys.argv[2], device='cpu')")
     parent = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "tiny.yaml"), str(root)],
                               cwd=Path(__file__).resolve().parents[1], stdout=subprocess.DEVNULL)
@@ -158,9 +196,9 @@ def test_a_stopped_pipeline_stops_its_children(tmp_path):
     with pytest.raises(ProcessLookupError):
         os.kill(child, 0)
     assert not lock.exists()
-    from evaluation.pipeline import _read_units
+    from evaluation.pipeline import read_units
 
-    assert _read_units(root / "units.csv")["dataset"]["status"] == "stopped"  # its time is kept for the resume
+    assert read_units(root / "units.csv")["dataset"]["status"] == "stopped"  # its time is kept for the resume
     assert (root / "README.md").is_file()  # the report is rewritten from what was done, stopped or not
 
 
@@ -200,7 +238,7 @@ def test_end_of_training_reads_the_last_stretch_of_finished_runs_only(tmp_path):
 
 
 def test_recording_rows_give_each_recorded_episode_its_outcome_and_link(tmp_path):
-    from evaluation.evaluate import EPISODE_COLUMNS
+    from evaluation.protocol import EPISODE_COLUMNS
     from evaluation.report import recording_rows
 
     folder = tmp_path / "eval" / "recordings_roundabout"
@@ -224,7 +262,7 @@ def test_recording_rows_give_each_recorded_episode_its_outcome_and_link(tmp_path
 
 
 def _record_many(path: str, who: str, n: int):
-    from evaluation.pipeline import _record_unit
+    from evaluation.pipeline.runner import _record_unit
 
     for i in range(n):
         _record_unit(Path(path), {"unit": f"rl/{who}/{i}", "stage": "rl", "status": "done", "start": float(i),
@@ -236,7 +274,8 @@ def test_pipelines_sharing_a_root_keep_each_others_rows_in_units_csv(tmp_path):
     and a unit recorded again replaces its row."""
     import multiprocessing as mp
 
-    from evaluation.pipeline import _read_units, _record_unit
+    from evaluation.pipeline import read_units
+    from evaluation.pipeline.runner import _record_unit
 
     path = tmp_path / "units.csv"
     ctx = mp.get_context("fork")
@@ -246,10 +285,10 @@ def test_pipelines_sharing_a_root_keep_each_others_rows_in_units_csv(tmp_path):
     for p in procs:
         p.join(60)
         assert p.exitcode == 0
-    rows = _read_units(path)
+    rows = read_units(path)
     assert len(rows) == 80 and {k.split("/")[1] for k in rows} == {"a", "b"}
     _record_unit(path, {"unit": "rl/a/3", "stage": "rl", "status": "failed", "start": 3.0, "wall_s": 9.0, "log": "x"})
-    rows = _read_units(path)
+    rows = read_units(path)
     assert len(rows) == 80 and rows["rl/a/3"]["status"] == "failed" and rows["rl/b/3"]["status"] == "done"
     assert (rows["rl/a/3"]["starts"], rows["rl/a/3"]["wall_s_all"]) == (1, 9.0)  # a done unit run again starts over
 
@@ -257,16 +296,17 @@ def test_pipelines_sharing_a_root_keep_each_others_rows_in_units_csv(tmp_path):
 def test_a_resumed_unit_counts_the_wall_time_of_every_start(tmp_path):
     """units.csv: a unit stopped twice and then finished has 3 starts and the sum of their wall times; the stage
     table adds them; a done unit that runs again (lost output) counts afresh; rows of older runs read as 1 start."""
-    from evaluation.pipeline import _read_units, _record_unit
+    from evaluation.pipeline import read_units
+    from evaluation.pipeline.runner import _record_unit
     from evaluation.report import stage_times
 
     path = tmp_path / "units.csv"
     path.write_text("unit,stage,status,start,wall_s,log\nrl/old/0,rl,done,1.0,5.0,\n")  # before starts/wall_s_all
     for status, wall in (("stopped", 100.0), ("stopped", 50.0), ("done", 25.0)):
         _record_unit(path, {"unit": "rl/x/0", "stage": "rl", "status": status, "start": 10.0, "wall_s": wall, "log": ""})
-    rows = _read_units(path)
+    rows = read_units(path)
     assert (rows["rl/x/0"]["starts"], rows["rl/x/0"]["wall_s_all"], rows["rl/x/0"]["wall_s"]) == (3, 175.0, 25.0)
     assert (rows["rl/old/0"]["starts"], rows["rl/old/0"]["wall_s_all"]) == (1, 5.0)
     assert stage_times(tmp_path)[2].startswith("| agents | 2 / 0 / 0 | 4 | 3.0 min |")
     _record_unit(path, {"unit": "rl/x/0", "stage": "rl", "status": "done", "start": 99.0, "wall_s": 7.0, "log": ""})
-    assert (_read_units(path)["rl/x/0"]["starts"], _read_units(path)["rl/x/0"]["wall_s_all"]) == (1, 7.0)
+    assert (read_units(path)["rl/x/0"]["starts"], read_units(path)["rl/x/0"]["wall_s_all"]) == (1, 7.0)

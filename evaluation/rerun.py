@@ -1,6 +1,6 @@
-"""Replay a training run's last episodes with the policy it ended with.
+"""Rerun a training run's last episodes with the policy it ended with.
 
-    python -m evaluation.replay --run runs/rl/intersection5/dqn_cnn_e2e/seed1 --last 10 [--act behaviour]
+    python -m evaluation.rerun --run runs/rl/intersection5/dqn_cnn_e2e/seed1 --last 10 [--act behaviour]
 
 Does the final policy still drive the episodes that training just drove? Each of the run's last
 N training episodes is run again, same seed, same traffic count, same env settings as in
@@ -16,7 +16,8 @@ with ``base = default_rng(cfg.seed).integers(0, 2**30)``, env i's first episode 
 with ``base + i``). That holds only for a run that was never resumed: a run whose
 ``summary.json`` says it was (``starts`` > 1, or, in older summaries, fewer steps in its last
 start than in all) is refused. Writes ``RUN/replay_{act}.csv`` (training's outcome beside the
-replay's per episode) and prints it.
+rerun's per episode; the file keeps the name it had when this command was ``evaluation.replay``)
+and prints it.
 """
 from __future__ import annotations
 
@@ -60,19 +61,19 @@ def resumed_from(summary_path: Path) -> int:
     return max(0, int(round(s["steps"] - s["steps_per_s"] * s["time_s"]["total"])))
 
 
-def replay(run, last: int = 10, act: str = "greedy", device: str = "cpu") -> list[dict]:
-    """Replay the last ``last`` training episodes of ``run`` (see module docstring); returns the rows written."""
+def rerun(run, last: int = 10, act: str = "greedy", device: str = "cpu") -> list[dict]:
+    """Rerun the last ``last`` training episodes of ``run`` (see module docstring); returns the rows written."""
     import sumo_bev
     from sumo_bev.config import from_dict
 
-    from evaluation.evaluate import run_episode
+    from evaluation.episodes import run_episode
     from evaluation.policies import load_policy
     from training.dqn import DQNConfig, env_kwargs
 
     run = Path(run)
     rows = read_csv(run / "episodes.csv")
     if not rows:
-        raise FileNotFoundError(f"{run / 'episodes.csv'}: no training episodes to replay")
+        raise FileNotFoundError(f"{run / 'episodes.csv'}: no training episodes to rerun")
     if last < 1:
         raise ValueError(f"--last must be >= 1, got {last}")
     pol = load_policy(run / "policy.pt", device=device, act=act)
@@ -107,20 +108,20 @@ def replay(run, last: int = 10, act: str = "greedy", device: str = "cpu") -> lis
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m evaluation.replay", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m evaluation.rerun", description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", required=True, help="training run directory (policy.pt, episodes.csv)")
     ap.add_argument("--last", type=int, default=10, help="how many of the last training episodes (default 10)")
     ap.add_argument("--act", choices=["greedy", "behaviour"], default="greedy", help="how the policy acts (default greedy)")
     ap.add_argument("--device", default="cpu", help="device of the networks: cpu (default), cuda, auto")
     a = ap.parse_args(argv)
     try:
-        rows = replay(a.run, a.last, a.act, a.device)
+        rows = rerun(a.run, a.last, a.act, a.device)
     except (ConfigError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     for r in rows:
         print(f"episode {r['episode']:>4} seed {r['seed']:>10}  training: success {r['train_success']} crash "
-              f"{r['train_crash']} {float(r['train_length_s']):6.1f} s   replay: success {r['success']} crash {r['crash']} "
+              f"{r['train_crash']} {float(r['train_length_s']):6.1f} s   rerun: success {r['success']} crash {r['crash']} "
               f"timeout {r['timeout']} {r['length_s']:6.1f} s")
     train_s = sum(int(r["train_success"]) for r in rows)
     print(f"{len(rows)} episodes: training reached the goal in {train_s}, the final policy ({a.act}) in "
