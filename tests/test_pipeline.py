@@ -310,3 +310,32 @@ def test_a_resumed_unit_counts_the_wall_time_of_every_start(tmp_path):
     assert stage_times(tmp_path)[2].startswith("| agents | 2 / 0 / 0 | 4 | 3.0 min |")
     _record_unit(path, {"unit": "rl/x/0", "stage": "rl", "status": "done", "start": 99.0, "wall_s": 7.0, "log": ""})
     assert (read_units(path)["rl/x/0"]["starts"], read_units(path)["rl/x/0"]["wall_s_all"]) == (1, 7.0)
+
+
+def test_the_report_reads_the_plan_and_nothing_calls_back():
+    """One way: the runner writes the report at the end; the report reads the plan and the profiles, never the
+    runner; the plan and the profiles import neither (imports inside functions count too)."""
+    import ast
+
+    root = Path(__file__).resolve().parents[1]
+
+    def imports(rel: str) -> set[str]:
+        path = root / rel
+        package = rel.removesuffix(".py").replace("/", ".").rsplit(".", 1)[0]
+        out = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                out |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = package.rsplit(".", node.level - 1)[0] if node.level else ""
+                mod = ".".join(p for p in (base, node.module or "") if p)
+                out |= {mod} | {f"{mod}.{a.name}" for a in node.names}
+        return out
+
+    report = imports("evaluation/report.py")
+    assert {"evaluation.pipeline.plan", "evaluation.pipeline.profiles"} <= report
+    assert not {m for m in report if m.startswith(("evaluation.pipeline.runner", "evaluation.pipeline.__main__"))}
+    for rel in ("evaluation/pipeline/plan.py", "evaluation/pipeline/profiles.py", "evaluation/pipeline/__init__.py"):
+        bad = {m for m in imports(rel) if m.startswith(("evaluation.report", "evaluation.pipeline.runner"))}
+        assert not bad, (rel, bad)
+    assert "evaluation.report.write_report" in imports("evaluation/pipeline/runner.py")
