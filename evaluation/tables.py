@@ -194,7 +194,6 @@ def render_tables(summary: list[dict], cfg: dict, methods: list[str], style: str
     return "\n".join(out)
 
 
-
 def write_summary(out, results: list[dict], cfg: dict, order: list[str], style: str = "separate",
                   title: str = "") -> list[dict]:
     """Write ``summary.csv`` and ``tables.md`` of the evaluation folder ``out`` from its ``results`` rows and its

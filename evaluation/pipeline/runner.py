@@ -144,7 +144,6 @@ def _record_unit(path: Path, row: dict):
         write_csv_atomic(path, UNIT_COLUMNS, sorted(rows.values(), key=lambda r: r["start"]))
 
 
-
 def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, only: str | None = None) -> dict:
     """Run (or resume) every unit of `profile` under `root`, then the figures and the report."""
     root = Path(root)
