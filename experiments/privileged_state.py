@@ -120,7 +120,7 @@ class PrivilegedPolicy:
 
 def evaluate_policy(policy_path, vehicles, episodes, seed_base, out_csv):
     import sumo_bev
-    from evaluation.evaluate import run_episode
+    from evaluation.episodes import run_episode
     from sumo_bev.csvio import write_csv_atomic
 
     pol = PrivilegedPolicy(policy_path)

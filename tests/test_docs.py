@@ -46,7 +46,7 @@ ARCHIVE_DIRS = ()
 # Modules the docs already name by their name after the code restructuring (see the code map) that do not
 # exist under that name yet. `--help` failing for one of these is an expected failure (xfail), not a pass and
 # not a skip; every other module must answer --help. Empty this list once the restructuring is merged.
-PENDING_RENAME = {"training.train", "evaluation.rerun"}
+PENDING_RENAME = {"training.train"}
 
 MAKE_RE = re.compile(r"^make\s+[\w\[]")   # `make TARGET ...` (a bare `make` in prose names nothing)
 PY_RE = re.compile(r"^python3? -m [A-Za-z_][\w.]*")
