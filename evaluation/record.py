@@ -21,6 +21,8 @@ import numpy as np
 from sumo_bev import channels
 
 ROUTE = channels.INDEX["route"]
+MAX_GIF_BYTES = 1_000_000
+"""Recordings above this are re-encoded smaller (the docs keep GIFs of at most 1 MB)."""
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
@@ -113,13 +115,33 @@ class EpisodeRecorder:
         pts = np.stack([xs[ok], ys[ok]], 1).round().astype(np.int32)
         cv2.polylines(strip, [pts.reshape(-1, 1, 2)], False, (255, 200, 0), 1, cv2.LINE_AA)
 
-    def save(self, path) -> str:
+    def save(self, path, max_bytes: int | None = MAX_GIF_BYTES) -> str:
+        """Write the GIF atomically; one over ``max_bytes`` is re-encoded with fewer colours and, if still too
+        big, every k-th frame (each frame shown k times as long), so a recording fits beside the docs (None: as is)."""
         import imageio.v3 as iio
 
         from sumo_bev.atomic import replacing
 
         path = Path(path)
+        ms = int(round(1000 * self.dt * self.every))
         with replacing(path) as tmp:
-            iio.imwrite(tmp, np.stack(self.frames), extension=path.suffix,
-                        duration=int(round(1000 * self.dt * self.every)), loop=0)
+            iio.imwrite(tmp, np.stack(self.frames), extension=path.suffix, duration=ms, loop=0)
+            if max_bytes is not None and Path(tmp).stat().st_size > max_bytes:
+                shrink_gif(self.frames, ms, tmp, max_bytes)
         return str(path)
+
+
+def shrink_gif(frames, frame_ms: int, path, max_bytes: int) -> tuple[int, int]:
+    """Write ``frames`` (H x W x 3 uint8) as a GIF at ``path`` of at most ``max_bytes`` if any of the tries fits:
+    64, 32 colours, then every 2nd, 3rd, ... 8th frame. Returns (frame step, colours) of what was written."""
+    from PIL import Image
+
+    images = [Image.fromarray(np.asarray(f)) for f in frames]
+    for step, colours in ((1, 64), (1, 32), (2, 32), (3, 32), (4, 32), (6, 32), (8, 32)):
+        q = [im.quantize(colors=colours, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+             for im in images[::step]]
+        q[0].save(path, format="GIF", save_all=True, append_images=q[1:], duration=frame_ms * step, loop=0,
+                  optimize=True)
+        if Path(path).stat().st_size <= max_bytes:
+            break
+    return step, colours

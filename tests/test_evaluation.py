@@ -460,3 +460,22 @@ def test_table_rows_follow_the_method_registry_then_the_references_however_they_
 
     assert table_order(["rule", "dqn_cnn_e2e", "mine", "always_brake", "autopilot", "dqn_rec", "ours", "rule"]) == \
         ["ours", "dqn_rec", "dqn_cnn_e2e", "rule", "autopilot", "always_brake", "mine"]
+
+
+def test_a_recording_over_the_limit_is_written_smaller(tmp_path):
+    """EpisodeRecorder.save re-encodes a GIF above max_bytes (noisy frames compress badly) and keeps it a GIF."""
+    from PIL import Image
+
+    from evaluation.record import shrink_gif
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (96, 128, 3), dtype=np.uint8) for _ in range(24)]
+    big = tmp_path / "big.gif"
+    frames_img = [Image.fromarray(f) for f in frames]
+    frames_img[0].save(big, save_all=True, append_images=frames_img[1:], duration=500, loop=0)
+    limit = big.stat().st_size // 3
+    small = tmp_path / "small.gif"
+    step, colours = shrink_gif(frames, 500, small, limit)
+    assert small.stat().st_size <= limit and step > 1
+    with Image.open(small) as im:
+        assert im.n_frames == len(frames[::step]) and im.info["duration"] == 500 * step
