@@ -83,7 +83,7 @@ train-vae: $(STAMP)
 	$(PY) -m training.vae --data $(DATA) --heads $(HEADS) --profile $(PROFILE) --device $(DEVICE) --out runs/vae/$(HEADS_NAME)
 
 train-rl: $(STAMP)
-	$(PY) -m training.dqn --config $(RL_CONFIG) --scenario $(SCENARIO) --method $(METHOD) --control $(CONTROL) \
+	$(PY) -m training.train --config $(RL_CONFIG) --scenario $(SCENARIO) --method $(METHOD) --control $(CONTROL) \
 	    --seed $(SEED) $(if $(STEPS),--steps $(STEPS)) --device $(DEVICE) --aggressive $(AGGRESSIVE) --vae-dir $(VAE_DIR) \
 	    --out runs/rl/$(SCENARIO)/$(METHOD)/seed$(SEED)
 

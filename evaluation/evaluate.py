@@ -153,7 +153,8 @@ def preflight(entries: list[dict], control: str | None, env_overrides: dict, dev
     seeds_as_runs: policies with the same label (e.g. the seeds of one method) share one table row;
     the i-th of them drives run i (see :func:`evaluate`).
     """
-    from evaluation.policies import is_scripted, load_policy, read_policy_file
+    from evaluation.policies import is_scripted, load_policy
+    from training.policy_file import read_policy_file
 
     learned = [e for e in entries if not is_scripted(e["spec"])]
     controls = set()

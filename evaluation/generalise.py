@@ -19,7 +19,8 @@ from evaluation.evaluate import build_parser, run_cli
 
 def training_scenarios(policies) -> dict:
     """policy spec -> the scenario it was trained on (None for scripted policies)."""
-    from evaluation.policies import is_scripted, read_policy_file
+    from evaluation.policies import is_scripted
+    from training.policy_file import read_policy_file
 
     out = {}
     for p in policies:

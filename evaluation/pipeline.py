@@ -161,7 +161,7 @@ class Unit:
 
 
 def _vae_name(heads, fraction_name: str = "") -> str:
-    from training.methods import heads_name
+    from training.representations import heads_name
 
     return heads_name(heads) + (f"_{fraction_name}" if fraction_name else "")
 
@@ -351,14 +351,16 @@ def _run_dataset(a: dict):
 
 
 def _run_vae(a: dict):
-    from training.vae import make_config, train
+    from training.vae.config import make_config
+    from training.vae.train import train
 
     summary = train(make_config(a["profile"], **a["over"]), a["out"])
     return summary.get("val", {})
 
 
 def _run_rl(a: dict):
-    from training.dqn import make_config, train
+    from training.loop import train
+    from training.train import make_config
 
     summary = train(make_config(a["config_file"] or None, **a["config"]), a["out"])
     return {k: summary.get(k) for k in ("steps", "episodes", "steps_per_s")}

@@ -228,49 +228,11 @@ def is_scripted(spec: str) -> bool:
     return s.startswith("scripted:") or (s in SCRIPTED + REFERENCE and not Path(s).exists())
 
 
-def read_policy_file(path) -> dict:
-    """policy.pt / checkpoint.pt of training.dqn as a dict with keys q, method, control, n_actions, state_dim,
-    hidden, encoder, config and ``export`` (what the agent's ``export()`` wrote: the payload its class loads).
-    ``q`` is the greedy network's weights: the Q-network of a DQN method, encoder + actor of a SAC method.
-    FileNotFoundError / ValueError with the file's name."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"policy checkpoint not found: {path} (train one with: python -m training.dqn "
-                                f"--out {path.parent} ...; it writes policy.pt when training finishes)")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - torch raises many types for bad files
-        raise ValueError(f"{path}: unreadable policy checkpoint: {e}") from None
-    agent = ck.get("agent") if isinstance(ck, dict) else None
-    if isinstance(agent, dict) and "q" not in ck and ("q" in agent or "policy" in agent):  # trainer checkpoint.pt:
-        cfg = ck.get("config") or {}  # the online network (DQN: Q-network; SAC: encoder + actor)
-        ck = {**ck, "q": agent["q"] if "q" in agent else agent["policy"], "cnn": cfg.get("cnn"), "sac": cfg.get("sac")}
-    need = ("q", "method", "state_dim", "n_actions", "encoder")
-    if not isinstance(ck, dict) or any(k not in ck for k in need):
-        missing = [k for k in need if not isinstance(ck, dict) or k not in ck]
-        raise ValueError(f"{path}: not a policy written by training.dqn (missing keys: {', '.join(missing)})")
-    cfg = ck.get("config") or {}
-    hidden = list(ck.get("hidden", cfg.get("hidden", [128, 64])))
-    return {"q": ck["q"], "method": ck["method"], "control": ck.get("control", cfg.get("control", "full")),
-            "n_actions": int(ck["n_actions"]), "state_dim": int(ck["state_dim"]), "hidden": hidden,
-            "encoder": str(ck["encoder"]), "config": cfg,
-            "export": {**{k: v for k, v in ck.items() if k not in ("agent", "config")}, "hidden": hidden}}
-
-
-def _find_encoder(enc: Path, policy: Path) -> Path:
-    """The stored encoder path; a relative one (relative to where training ran, e.g. runs/vae/X/vae.pt) is also
-    looked for above the policy file, so a copied or moved runs/ tree still works."""
-    if enc.is_file() or enc.is_absolute():
-        return enc
-    for parent in policy.resolve().parents:
-        if (parent / enc).is_file():
-            return parent / enc
-    return enc
-
-
 def _frozen_vae(method: str, spec, meta: dict, path: Path, encoder, device):
     """The frozen VAE representation a policy was trained with, checked against the policy."""
-    enc = Path(encoder) if encoder else _find_encoder(Path(meta["encoder"]), path)
+    from training.policy_file import find_encoder
+
+    enc = Path(encoder) if encoder else find_encoder(Path(meta["encoder"]), path)
     if not enc.is_file():
         raise FileNotFoundError(f"{path}: encoder checkpoint of method {method!r} not found: {enc} "
                                 f"(pass its location with --encoder)")
@@ -287,7 +249,8 @@ def _frozen_vae(method: str, spec, meta: dict, path: Path, encoder, device):
 
 def load_learned(path, label: str | None = None, encoder=None, device: str = "cpu", act: str = "greedy") -> LearnedPolicy:
     from training.methods import METHODS
-    from training.pixel_dqn import PixelInput
+    from training.policy_file import read_policy_file
+    from training.representations import PixelInput
 
     path = Path(path)
     meta = read_policy_file(path)

@@ -67,7 +67,7 @@ def replay(run, last: int = 10, act: str = "greedy", device: str = "cpu") -> lis
 
     from evaluation.evaluate import run_episode
     from evaluation.policies import load_policy
-    from training.dqn import DQNConfig, env_kwargs
+    from training.loop import TrainConfig, env_kwargs
 
     run = Path(run)
     rows = read_csv(run / "episodes.csv")
@@ -76,7 +76,7 @@ def replay(run, last: int = 10, act: str = "greedy", device: str = "cpu") -> lis
     if last < 1:
         raise ValueError(f"--last must be >= 1, got {last}")
     pol = load_policy(run / "policy.pt", device=device, act=act)
-    cfg = from_dict(DQNConfig, pol.meta["config"])
+    cfg = from_dict(TrainConfig, pol.meta["config"])
     if all(r.get("seed") not in (None, "") for r in rows):
         seeds = [int(r["seed"]) for r in rows]
     else:

@@ -37,7 +37,7 @@ VALIDATION_SEED_BASE = EVAL_SEED_BASE + 2**29
 def candidates(run: Path) -> list[tuple[str, Path, int | None]]:
     """(label, file, training step) of every snapshot, oldest first, then policy.pt unless a snapshot holds the same
     step. FileNotFoundError when the run has neither."""
-    from evaluation.policies import read_policy_file
+    from training.policy_file import read_policy_file
 
     out = []
     for p in sorted((run / "snapshots").glob("step_*.pt")):
@@ -64,7 +64,7 @@ def select(run, scenario: str | None = None, aggressive: float | None = None, ve
            episodes: int = 30, seed_base: int = VALIDATION_SEED_BASE, **kw) -> dict:
     """Evaluate the candidates of ``run`` (see module docstring) and choose one; returns selection.json's content.
     ``kw`` goes to :func:`evaluation.evaluate.evaluate` (env, device, workers, progress, ...)."""
-    from evaluation.policies import read_policy_file
+    from training.policy_file import read_policy_file
 
     run = Path(run)
     cands = candidates(run)

@@ -29,7 +29,7 @@ from sumo_bev.bench import PartTimer, log, measure_raw, section
 @section("vae")
 def vae_section(args) -> dict:
     """CPU-profile VAE training img/s with the real loader vs tensors in memory; encoder latency."""
-    from training.vae import bench as vae_bench
+    from training.vae.bench import bench as vae_bench
 
     return core._round(vae_bench())
 
@@ -37,7 +37,7 @@ def vae_section(args) -> dict:
 @contextmanager
 def _untrained_vae(prefix: str):
     """A temporary folder holding an untrained CPU-profile VAE (rec, plan, pred): speed does not need training."""
-    from training.vae import write_untrained_checkpoint
+    from training.vae.checkpoint import write_untrained_checkpoint
 
     tmp = Path(tempfile.mkdtemp(prefix=prefix))
     try:
@@ -50,7 +50,7 @@ def _untrained_vae(prefix: str):
 def _timed_run(method: str, encoder: Path, steps: int, num_envs: int, out: Path, **overrides) -> tuple[dict, dict]:
     """A short training run of `method` on intersection5 at 100 vehicles (speed control, default decision interval
     and trainer settings); returns its summary and the seconds spent in SUMO and the raster (in-process envs)."""
-    from training.dqn import DQNConfig, Stage, train
+    from training.loop import Stage, TrainConfig, train
 
     timer = PartTimer()
 
@@ -59,9 +59,9 @@ def _timed_run(method: str, encoder: Path, steps: int, num_envs: int, out: Path,
             timer.wrap(e.unwrapped.bridge, "step", "sumo")
             timer.wrap(e.unwrapped.renderer, "render", "raster")
 
-    cfg = DQNConfig(scenario="intersection5", method=method, encoder=str(encoder), total_steps=steps, num_envs=num_envs,
-                    control="speed", learning_starts=min(100, steps // 4), curriculum=[Stage(100, 0)],
-                    progress=False, checkpoint_every=10**9, **overrides)
+    cfg = TrainConfig(scenario="intersection5", method=method, encoder=str(encoder), total_steps=steps, num_envs=num_envs,
+                      control="speed", learning_starts=min(100, steps // 4), curriculum=[Stage(100, 0)],
+                      progress=False, checkpoint_every=10**9, **overrides)
     return train(cfg, out, instrument=instrument), dict(timer.acc)
 
 

@@ -33,8 +33,9 @@ def _copy(src: Path, dst: Path):
 
 def export_run(run: Path, out: Path) -> dict:
     """Export one run directory; returns {'policy': path, 'vae': path}."""
-    from evaluation.policies import _find_encoder, read_policy_file
-    from training.methods import get as get_method, heads_name
+    from training.methods import get as get_method
+    from training.policy_file import find_encoder, read_policy_file
+    from training.representations import heads_name
 
     run, out = Path(run), Path(out)
     pol_path = run / "policy.pt"
@@ -44,7 +45,7 @@ def export_run(run: Path, out: Path) -> dict:
     if get_method(method).representation.kind != "frozen_vae":
         raise ValueError(f"{pol_path}: method {method!r} has no VAE to export beside it (its encoder is in policy.pt)")
     heads = heads_name(get_method(method).representation.heads)
-    enc = _find_encoder(Path(meta["encoder"]), pol_path)
+    enc = find_encoder(Path(meta["encoder"]), pol_path)
     if not enc.is_file():
         raise FileNotFoundError(f"{pol_path}: its encoder {meta['encoder']} is not there")
     vae_dir = out / "vae" / heads
@@ -70,7 +71,7 @@ def export_run(run: Path, out: Path) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m training.export", description=__doc__.split("\n\n")[0])
-    ap.add_argument("runs", nargs="+", help="run directories of training.dqn (each with policy.pt)")
+    ap.add_argument("runs", nargs="+", help="run directories of training.train (each with policy.pt)")
     ap.add_argument("--out", default="models", help="export folder (default models)")
     a = ap.parse_args(argv)
     try:

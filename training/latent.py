@@ -62,7 +62,7 @@ def make_figures(checkpoint, data_dir, out_dir=None, frames: int = 4000, steps=(
 
     from sumo_bev.channels import INDEX
 
-    from training.vae import load_vae
+    from training.vae.checkpoint import load_vae
 
     model, cfg, _ = load_vae(checkpoint, device)
     out = Path(out_dir or Path(checkpoint).parent)

@@ -46,8 +46,8 @@ class FrozenRepresentation:
                  use_plan: bool = False, affordances=None):
         """affordances: a :class:`training.affordances.BEVAffordances` whose readings are appended to
         the state, or None."""
-        from training.models import for_inference
-        from training.vae import load_vae
+        from training.vae.checkpoint import load_vae
+        from training.vae.model import for_inference
 
         path = Path(checkpoint)
         self.device = torch.device(device)

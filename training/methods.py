@@ -1,128 +1,34 @@
 """The method registry: every method of the paper's comparison, as one entry each.
 
-A :class:`Method` names its representation (what the agent sees), its agent class, its replay
-and its hyper-parameters dataclass. The trainer (training/dqn.py), evaluation's policy loading
-(evaluation/policies.py), the pipeline and the tables/curves (their row order) go through
-:data:`METHODS`; nothing else knows a method by name. Adding a method is one entry here plus,
-if it needs one, its agent class (it must fit :class:`training.agents.Agent`).
+A :class:`Method` names its representation (what the agent sees, training/representations.py), its
+agent class (whose ``config_class`` is the run's ``agent:`` section, training/agents/) and its replay.
+The loop (training/loop.py), the policy file (training/policy_file.py), evaluation's policy loading,
+the pipeline and the tables/curves go through this module; nothing else knows a method by name.
+Adding a method is one entry here plus, if it needs one, its agent class (it must fit
+:class:`training.agents.base.Agent`).
 
-Representations:
+Asking the registry instead of typing names:
 
-* :class:`FrozenVAE` (``ours`` and the ablations): the frozen multi-head VAE's mu, plus the
-  hazard h when ``hazard`` (training/latent_env.py); the VAE with exactly ``heads`` is
-  ``{vae_dir}/{heads}/vae.pt`` unless ``encoder`` names one; + the plan extent g when ``plan``, + the
-  readings of the BEV named by ``DQNConfig.affordances`` (training/affordances.py: free / trail / stop
-  distances, ego speed) when ``affordances``.
-* :class:`Pixels` (``dqn_cnn_e2e``, ``sac_ae``, ``curl``): the uint8 BEV itself; the agent's
-  own encoder learns from it (training/pixel_dqn.py: the TD loss; training/sac.py: discrete
-  SAC's critic loss + an auto-encoder or a contrastive loss).
+* :data:`METHODS` / :func:`names`: every method in table order (the paper's agent, its ablations, the
+  baselines); ``names(kind="pixels")`` or ``names(kind="frozen_vae")``: those of one representation kind.
+* :func:`get`: one method by name; :func:`vae_heads`: the VAE head sets some methods need.
+* :func:`upgrade_config`: a trainer config written before the ``agent:`` section existed (agent settings
+  flat beside the loop's) in the current form: the one migration of old configs, used wherever a trainer
+  config is read (``training.train.make_config``, resuming a checkpoint, ``training.policy_file``).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
-import numpy as np
+from sumo_bev.config import ConfigError, from_dict
 
-from .agents import Agent, DQNAgent
-from .dqn import DQNConfig
-from .pixel_dqn import PixelDQNAgent, PixelInput
+from .agents.base import Agent, LoopSettings
+from .agents.curl import CURLAgent
+from .agents.dqn import DQNAgent
+from .agents.pixel_dqn import PixelDQNAgent
+from .agents.sac_ae import SACAEAgent
 from .replay import PixelReplay, ReplayBuffer
-from .sac import CURLAgent, SACAEAgent, SACConfig
-
-
-def heads_name(heads) -> str:
-    return "_".join(heads)
-
-
-@dataclass(frozen=True)
-class FrozenVAE:
-    """State = mu of a frozen VAE with these heads (+ the hazard h from its prediction head, + the plan
-    extent g from its planning head when ``plan``)."""
-
-    heads: tuple[str, ...]
-    hazard: bool
-    plan: bool = False
-    affordances: bool = False
-    """Append the readings of the BEV named by ``DQNConfig.affordances`` (training/affordances.py)."""
-    kind = "frozen_vae"
-
-    def describe(self) -> str:
-        return (f"frozen VAE ({', '.join(self.heads)}) mu" + (" + hazard h" if self.hazard else "")
-                + (" + plan extent g" if self.plan else "") + (" + BEV affordances" if self.affordances else ""))
-
-    def encoder_path(self, cfg: DQNConfig) -> Path:
-        return Path(cfg.encoder) if cfg.encoder else Path(cfg.vae_dir) / heads_name(self.heads) / "vae.pt"
-
-    def check(self, cfg: DQNConfig, method: str) -> None:
-        """Fail before any environment starts when the VAE is missing."""
-        path = self.encoder_path(cfg).resolve()
-        if not path.is_file():
-            raise FileNotFoundError(f"encoder checkpoint for method {method!r} not found: {path} "
-                                    f"(train it with: python -m training.vae --heads {','.join(self.heads)} "
-                                    f"--out {path.parent})")
-
-    def build(self, cfg: DQNConfig, device, method: str, obs_space=None):
-        """The representation for training: a FrozenRepresentation of the method's VAE."""
-        self.check(cfg, method)
-        return self.load(self.encoder_path(cfg).resolve(), device, method, cfg.hazard_scale, cfg.env, cfg.affordances)
-
-    def load(self, path: Path, device, method: str, hazard_scale=None, env: dict | None = None, affordances=None):
-        """The representation from the VAE at ``path``; ``env``: the run's EnvConfig overrides (the BEV
-        geometry the affordances need); ``affordances``: their names (None = the set of policies saved
-        before it was configurable)."""
-        from .latent_env import FrozenRepresentation
-
-        aff = None
-        if self.affordances:
-            from sumo_bev.config import EnvConfig, merge
-
-            from .affordances import LEGACY, BEVAffordances
-            ec = merge(EnvConfig(), dict(env or {}), "env")
-            aff = BEVAffordances(ec.bev, ec.ego.length_m, device, names=tuple(affordances or LEGACY),
-                                 step_length=ec.sim.step_length)
-        rep = FrozenRepresentation(path, use_hazard=self.hazard, device=str(device), hazard_scale=hazard_scale,
-                                   use_plan=self.plan, affordances=aff)
-        if set(rep.heads) != set(self.heads):
-            raise ValueError(f"{path}: method {method!r} needs a VAE with heads {list(self.heads)}, "
-                             f"this one has {list(rep.heads)}")
-        return rep
-
-    def wrap(self, envs, rep):
-        """The vector env whose observations are the states (all envs encoded in one batch)."""
-        from .latent_env import LatentVectorObservation
-
-        return LatentVectorObservation(envs, rep)
-
-    def policy_fields(self, rep) -> dict:
-        """What policy.pt / checkpoint.pt record of the representation."""
-        return {"encoder": rep.checkpoint, "state_dim": rep.state_dim}
-
-
-@dataclass(frozen=True)
-class Pixels:
-    """Observation = the uint8 BEV (11, H, W); the agent learns its encoder."""
-
-    kind = "pixels"
-    heads: tuple[str, ...] = ()
-    hazard: bool = False
-    learned_by: str = "TD loss"
-    """What trains the agent's encoder (for describe())."""
-
-    def describe(self) -> str:
-        return f"11-channel uint8 BEV, CNN encoder learned end to end ({self.learned_by})"
-
-    def check(self, cfg: DQNConfig, method: str) -> None:
-        pass
-
-    def build(self, cfg: DQNConfig, device, method: str, obs_space=None):
-        return PixelInput(obs_space.shape)
-
-    def wrap(self, envs, rep):
-        return envs
-
-    def policy_fields(self, rep) -> dict:
-        return {"encoder": "", "state_dim": int(np.prod(rep.state_shape)), "obs_shape": list(rep.state_shape)}
+from .representations import FrozenVAE, Pixels
 
 
 @dataclass(frozen=True)
@@ -130,18 +36,26 @@ class Method:
     name: str
     representation: FrozenVAE | Pixels
     agent: type
-    """Agent class (fits training.agents.Agent)."""
+    """Agent class (fits training.agents.base.Agent); its ``config_class`` parses the run's ``agent:`` section."""
     replay: type
     """Replay class: ReplayBuffer (state vectors) or PixelReplay (uint8 frames, next by index)."""
-    hparams: type
-    """The dataclass of this method's agent hyper-parameters: DQNConfig for the DQN methods, SACConfig (a run's
-    ``DQNConfig.sac`` section) for the SAC methods."""
     summary: str
     """One line for tables and the README."""
 
-    def make_agent(self, rep, n_actions: int, cfg, device) -> Agent:
-        """The agent of a run of ``cfg`` on the representation ``rep``."""
-        return self.agent.from_config(rep.state_shape, n_actions, cfg, device)
+    @property
+    def agent_config(self) -> type:
+        """The dataclass of this method's agent hyper-parameters (a run's ``agent:`` section)."""
+        return self.agent.config_class
+
+    def parse_agent(self, mapping: dict | None, where: str = "agent"):
+        """The agent config of a run's ``agent:`` mapping (defaults filled in, validated; ConfigError names the
+        field as ``<where>.<field>``)."""
+        return from_dict(self.agent_config, dict(mapping or {}), where)
+
+    def make_agent(self, rep, n_actions: int, agent_cfg, run: LoopSettings, device) -> Agent:
+        """The agent of a run on the representation ``rep``: its config ``agent_cfg`` (:meth:`parse_agent`) and the
+        loop's settings ``run``."""
+        return self.agent.from_config(rep.state_shape, n_actions, agent_cfg, run, device)
 
     def make_replay(self, rep, cfg):
         return self.replay.from_config(rep.state_shape, cfg)
@@ -153,7 +67,7 @@ class Method:
 
 
 def _vae(name, heads, hazard, summary, plan=False, affordances=False):
-    return Method(name, FrozenVAE(tuple(heads), hazard, plan, affordances), DQNAgent, ReplayBuffer, DQNConfig, summary)
+    return Method(name, FrozenVAE(tuple(heads), hazard, plan, affordances), DQNAgent, ReplayBuffer, summary)
 
 
 METHODS: dict[str, Method] = {m.name: m for m in (
@@ -168,13 +82,19 @@ METHODS: dict[str, Method] = {m.name: m for m in (
          "speed read from the BEV (training/affordances.py; not in the paper)", plan=True, affordances=True),
     _vae("dqn_rec_aff", ("rec",), False, "dqn_rec + the same BEV readings as ours_aff (the control for it; "
          "not in the paper)", affordances=True),
-    Method("dqn_cnn_e2e", Pixels(), PixelDQNAgent, PixelReplay, DQNConfig,
+    Method("dqn_cnn_e2e", Pixels(), PixelDQNAgent, PixelReplay,
            "DQN with a CNN encoder learned end to end from the BEV (no VAE)"),
-    Method("sac_ae", Pixels(learned_by="critic loss + RAE reconstruction"), SACAEAgent, PixelReplay, SACConfig,
+    Method("sac_ae", Pixels(learned_by="critic loss + RAE reconstruction"), SACAEAgent, PixelReplay,
            "SAC-AE (Yarats et al. 2019): discrete SAC, encoder trained by the critic and a regularised auto-encoder"),
     Method("curl", Pixels(learned_by="critic loss + contrastive InfoNCE on random crops"), CURLAgent, PixelReplay,
-           SACConfig, "CURL (Laskin et al. 2020): discrete SAC on random crops, encoder trained by the critic and InfoNCE"),
+           "CURL (Laskin et al. 2020): discrete SAC on random crops, encoder trained by the critic and InfoNCE"),
 )}
+
+DEFAULT_METHOD = "ours"
+"""The method of a trainer config that names none (the paper's agent)."""
+
+KINDS = ("frozen_vae", "pixels")
+"""The representation kinds (``Method.representation.kind``)."""
 
 
 def get(name: str) -> Method:
@@ -184,11 +104,52 @@ def get(name: str) -> Method:
     return METHODS[name]
 
 
-def vae_heads(names) -> list[tuple[str, ...]]:
-    """The VAE head sets the methods ``names`` need (frozen-VAE methods only), in order, without repeats."""
+def names(kind: str | None = None) -> list[str]:
+    """The methods' names in table order (the registry's: the paper's agent, its ablations, then the pixel
+    baselines); with ``kind`` ('frozen_vae' or 'pixels') only those whose representation is of that kind."""
+    if kind is not None and kind not in KINDS:
+        raise ValueError(f"unknown representation kind {kind!r}: choose one of {', '.join(KINDS)}")
+    return [n for n, m in METHODS.items() if kind is None or m.representation.kind == kind]
+
+
+def vae_heads(method_names) -> list[tuple[str, ...]]:
+    """The VAE head sets the methods ``method_names`` need (frozen-VAE methods only), in order, without repeats."""
     out = []
-    for n in names:
+    for n in method_names:
         rep = get(n).representation
         if rep.kind == "frozen_vae" and rep.heads not in out:
             out.append(rep.heads)
     return out
+
+
+LEGACY_AGENT_KEYS: tuple[str, ...] = tuple(dict.fromkeys(
+    k for m in METHODS.values() for k in m.agent_config.LEGACY_KEYS))
+"""The top-level keys of an old flat trainer config that were agent settings (lr, hidden, double_dqn,
+target_update, eps_start, eps_end, eps_fraction, cnn, sac): each agent config says which were its own."""
+
+
+def upgrade_config(data: dict | None, method: str | None = None) -> dict:
+    """A trainer config mapping in the current form (a new dict; the input is left as it is).
+
+    Before the ``agent:`` section the agent settings stood flat beside the loop's, every method's at once
+    (``lr``, ``hidden``, ``double_dqn``, ``target_update``, ``eps_*`` of the DQN methods, ``cnn`` of
+    dqn_cnn_e2e, the ``sac`` section of sac_ae and curl). They move under ``agent:``, keeping those the
+    method's agent takes (its config's ``from_legacy``) and dropping the rest, which that method never used.
+    ``method``: the method whose agent they are (default: the mapping's ``method``, else
+    :data:`DEFAULT_METHOD`); for an unknown method they move as they are (validation then names the method).
+    A mapping in the current form comes back unchanged; one with an ``agent:`` section and flat agent keys
+    beside it gets both, a key given both ways with different values is a ConfigError.
+    """
+    data = dict(data or {})
+    flat = {k: data.pop(k) for k in LEGACY_AGENT_KEYS if k in data}
+    if not flat:
+        return data
+    name = method or data.get("method", DEFAULT_METHOD)
+    moved = METHODS[name].agent_config.from_legacy(flat) if name in METHODS else flat
+    agent = dict(data.get("agent") or {})
+    clash = [k for k in moved if k in agent and agent[k] != moved[k]]
+    if clash:
+        raise ConfigError(f"agent.{clash[0]}: given both under agent: ({agent[clash[0]]!r}) and as the old flat "
+                          f"key {clash[0]!r} ({moved[clash[0]]!r}); keep one")
+    data["agent"] = {**agent, **moved}
+    return data

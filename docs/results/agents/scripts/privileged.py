@@ -1,6 +1,6 @@
 """Diagnostic: does the DQN learn intersection5 when the state also carries privileged features?
 
-Trains the project's DQN (training/dqn.py, unchanged loop and config) on s = (mu_z, h) of a
+Trains the project's DQN (training/loop.py, unchanged loop and config) on s = (mu_z, h) of a
 frozen VAE plus 7 features read from the simulation by the rule driver's own obstacle search
 (sumo_bev/drivers.py): ego speed, gap to a red/yellow stop line and its flag, gap to and
 speed of the vehicle ahead in the route corridor, gap to a predicted crossing conflict and
@@ -21,10 +21,12 @@ import numpy as np
 
 from sumo_bev.drivers import RuleDriver
 from training import methods
-from training.agents import DQNAgent
-from training.dqn import DQNConfig, make_config, train
-from training.methods import FrozenVAE, Method
+from training.agents.dqn import DQNAgent
+from training.loop import train
+from training.methods import Method
 from training.replay import ReplayBuffer
+from training.representations import FrozenVAE
+from training.train import make_config
 
 N_EXTRA = 7
 FAR_M = 80.0
@@ -147,7 +149,7 @@ def main():
     if a.eval:
         return evaluate_policy(a.eval, a.vehicles, a.episodes, a.seed_base, a.out)
     methods.METHODS["ours_priv"] = Method("ours_priv", PrivilegedVAE(("rec", "plan", "pred"), True), DQNAgent,
-                                          ReplayBuffer, DQNConfig, "ours + 7 privileged features (diagnostic)")
+                                          ReplayBuffer, "ours + 7 privileged features (diagnostic)")
     cfg = make_config(a.config, method="ours_priv", encoder=a.encoder, seed=a.seed, total_steps=a.steps,
                       scenario="intersection5", aggressive=0.5)
     print(json.dumps(train(cfg, a.out), indent=1))

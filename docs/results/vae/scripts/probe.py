@@ -9,7 +9,7 @@ from sumo_bev import channels as ch
 from training.data import BEVDataset, split_episodes
 from training.affordances import NAMES, BEVAffordances
 from sumo_bev.config import BEVConfig, EgoConfig
-from training.vae import load_vae
+from training.vae.checkpoint import load_vae
 torch.set_num_threads(1)
 
 def fit_logreg(x, y, steps=500):

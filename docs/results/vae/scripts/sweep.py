@@ -1,6 +1,7 @@
 """Issue 11 sweep: which loss makes the plan head learn early. Usage: sweep.py NAME EPOCHS key=value..."""
 import sys, json, time
-from training.vae import make_config, train
+from training.vae.config import make_config
+from training.vae.train import train
 
 if __name__ == "__main__":
     name, epochs = sys.argv[1], int(sys.argv[2])

@@ -1,8 +1,8 @@
 """IoU of the plan/pred heads at several probability thresholds on the validation frames of a VAE run."""
 import sys, torch, numpy as np
 from training.data import BEVDataset, split_episodes, keys_for_heads
-from training.vae import evenly_spaced, to_tensors
-from training.vae import load_vae
+from training.data import evenly_spaced, to_tensors
+from training.vae.checkpoint import load_vae
 torch.set_num_threads(1)
 if __name__ == "__main__":
     model, cfg = load_vae(sys.argv[1])[:2]

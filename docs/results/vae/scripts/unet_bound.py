@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from training.data import BEVDataset, MemoryLoader, evenly_spaced, split_episodes
-from training.vae import make_config
+from training.vae.config import make_config
 
 
 def block(cin, cout):

@@ -1,17 +1,19 @@
-"""Closed-loop DQN on the ego with a curriculum over traffic density (paper §III-C, §IV-D, §V-A).
+"""The off-policy training loop shared by every method, with a curriculum over traffic density (paper §III-C, §IV-D, §V-A).
 
 Reads top to bottom (CleanRL style): config -> method -> envs -> representation -> agent ->
 replay -> loop (act, step, store, update, log, checkpoint). The loop knows no method: the
 registry (training/methods.py, :data:`training.methods.METHODS`) gives each method's
-representation, agent and replay.
+representation, agent and replay, and the method's agent config parses the run's ``agent:``
+section (:class:`TrainConfig` holds the loop's settings only; what an agent needs of them the
+loop passes as :class:`training.agents.base.LoopSettings`).
 
 * Observation: for the frozen-VAE methods ``s = (mu_z, h)`` from a frozen multi-head VAE
   (training/latent_env.py), encoded once per observation, batched over the vector envs; the
   replay stores states, not images. For ``dqn_cnn_e2e`` the uint8 BEV itself, into a pixel
   replay (each frame once, next observation by index; its size is checked against
   ``replay_memory_gb`` before anything runs) and a CNN that learns from the TD loss; ``sac_ae``
-  and ``curl`` use the same pixel replay with a discrete-SAC agent (training/sac.py, the
-  ``sac`` section; 'epsilon' in the logs is then its temperature alpha).
+  and ``curl`` use the same pixel replay with a discrete-SAC agent (training/agents/sac.py;
+  'epsilon' in the logs is then its temperature alpha).
 * Curriculum: background vehicles rise through ``curriculum`` stages (default 0 -> 10 ->
   50 -> 100). ``curriculum_mode='steps'``: a stage lasts ``steps`` agent steps.
   ``'success'``: a stage ends once the success rate over the last ``success_window``
@@ -23,17 +25,16 @@ representation, agent and replay.
   curriculum; replay buffer in ``replay.npz`` when ``save_replay``; with ``keep_snapshots = N``
   the policies of the last N checkpoints in ``snapshots/``, for evaluation.select) are written
   atomically; running the same command again resumes (new episodes start from the restored
-  agent; SUMO's mid-episode state is not saved). ``summary.json`` gives this start's
+  agent; SUMO's mid-episode state is not saved). ``policy.pt`` (training/policy_file.py) is written
+  when the run reaches ``total_steps``. ``summary.json`` gives this start's
   seconds (``time_s``) and, over every start, ``starts`` and ``wall_s_all_starts`` (each
   earlier start counted up to its last checkpoint: the time of the steps that were kept).
 
-Usage::
-
-    python -m training.dqn --scenario intersection5 --method ours --control full --out runs/rl/NAME
+The command line is training/train.py (``python -m training.train``).
 """
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import random
 import sys
@@ -45,15 +46,14 @@ import numpy as np
 import torch
 
 from sumo_bev.atomic import replacing, torch_save as save_atomic
-from sumo_bev.bridge import SimulationError
-from sumo_bev.config import ConfigError, checker, from_dict, load_yaml, to_dict, write_yaml
+from sumo_bev.config import ConfigError, checker, from_dict, to_dict, write_yaml
 from sumo_bev.csvio import CSVLog
-from sumo_bev.scenario import ScenarioError
 
+from . import methods
+from .agents.base import Agent, LoopSettings
 from .device import resolve_device
-from .pixel_dqn import CNNConfig
+from .policy_file import policy_payload, write_policy
 from .replay import ReplayBuffer
-from .sac import SACConfig
 from .vector import WorkerDied, make_vector_env
 
 
@@ -70,18 +70,19 @@ class Stage:
 
 
 @dataclass
-class DQNConfig:
-    """Hyper-parameters of a DQN run (defaults: the paper's agent, sized for this CPU)."""
+class TrainConfig:
+    """Settings of a training run: the loop's, and the agent's as the ``agent:`` mapping (defaults: the paper's
+    agent, sized for this CPU)."""
 
     scenario: str = "intersection5"
     """Scenario name or YAML path."""
-    method: str = "ours"
-    """ours | dqn_rec | dqn_rec_plan | dqn_rec_pred | dqn_rec_plan_pred | ours_plan | ours_aff | dqn_rec_aff |
-    dqn_cnn_e2e | sac_ae | curl (training/methods.py)."""
+    method: str = methods.DEFAULT_METHOD
+    """A method of the registry (training/methods.py: ours, its ablations, dqn_cnn_e2e, sac_ae, curl, ...)."""
     encoder: str = ""
     """VAE checkpoint of a frozen-VAE method; empty = {vae_dir}/{heads}/vae.pt for the method's heads
-    (e.g. runs/vae/rec_plan_pred/vae.pt). Not used by dqn_cnn_e2e."""
+    (e.g. runs/vae/rec_plan_pred/vae.pt). Not used by the pixel methods."""
     vae_dir: str = "runs/vae"
+    """Folder of the VAEs by head set (see ``encoder``)."""
     control: str = "full"
     """'full' (9 actions, the paper's learning curves) or 'speed' (3 actions + route tracker, the paper's tables)."""
     aggressive: float = 0.2
@@ -97,17 +98,18 @@ class DQNConfig:
     num_envs: int = 2
     """Parallel environments (one SUMO process each; 1 = in-process)."""
     seed: int = 0
-    lr: float = 1e-4
-    """Adam learning rate."""
+    """Seed of the networks, the exploration and the episode seeds."""
+    agent: dict = field(default_factory=dict)
+    """The agent's hyper-parameters, parsed and checked by the method's agent config (``Method.agent_config``:
+    training/agents/dqn.py DQNAgentConfig -- lr, hidden, double_dqn, target_update, eps_* --, pixel_dqn.py adds
+    ``cnn``, sac_ae.py / curl.py the discrete-SAC settings and their ``ae`` / ``curl`` section); a field left
+    out keeps its default, and the resolved mapping is what config.yaml records. Old configs with these keys
+    flat beside the loop's load through :func:`training.methods.upgrade_config`."""
     gamma: float = 0.97
     """Discount per decision (env step, decision_s = 0.5 s by default): 0.97 is a horizon of about
     33 decisions = 16 s. The paper's 0.99 at 10 Hz is 10 s."""
-    hidden: list[int] = field(default_factory=lambda: [128, 64])
-    """Hidden layers of the Q-network (paper: 128, 64)."""
     n_step: int = 1
     """Decisions per TD target (n-step returns, frozen-VAE methods): 1 = one-step DQN (the paper)."""
-    double_dqn: bool = True
-    """Double DQN targets (False = the paper's standard DQN)."""
     reward_scale: float = 0.01
     """Rewards are multiplied by this before they enter the replay buffer (logs show unscaled returns).
     With the Huber TD loss a TD error above 1 gives a constant gradient, so at the env's scale (crash
@@ -117,78 +119,78 @@ class DQNConfig:
     """Replay capacity: transitions (frozen-VAE methods) or frames (pixel methods: 45 070 B each at 11x64x64)."""
     replay_memory_gb: float = 8.0
     """Upper bound on the replay's memory (GiB); a buffer_size that needs more is refused before the run starts."""
-    cnn: CNNConfig = field(default_factory=CNNConfig)
-    """Pixel encoder of dqn_cnn_e2e (training/pixel_dqn.py); not used by the frozen-VAE methods."""
-    sac: SACConfig = field(default_factory=SACConfig)
-    """Agent of sac_ae and curl (discrete SAC, training/sac.py: encoder, heads, learning rates, entropy target,
-    Polyak rates, update frequencies; ``ae`` and ``curl`` sub-sections). These methods also use gamma,
-    batch_size, train_every, learning_starts, reward_scale and buffer_size, not lr/hidden/double_dqn/
-    target_update/eps_*. Not used by the DQN methods."""
     batch_size: int = 64
+    """Transitions per gradient step."""
     learning_starts: int = 2_000
     """Agent steps of random-policy data before learning."""
     train_every: int = 1
     """Vector steps between gradient updates (1 = one update per num_envs agent steps; SB3's default is 4).
     With 0.5 s decisions an agent step costs ~5 SUMO steps, so updates are cheap beside the simulation."""
-    target_update: int = 1_000
-    """tau: agent steps between target-network copies."""
-    eps_start: float = 1.0
-    eps_end: float = 0.05
-    eps_fraction: float = 0.3
-    """Share of total_steps over which epsilon decays linearly."""
     curriculum: list[Stage] = field(default_factory=lambda: [Stage(0, 5_000), Stage(10, 15_000), Stage(50, 25_000), Stage(100, 0)])
+    """Traffic stages (see the module docstring)."""
     curriculum_mode: str = "steps"
     """'steps' or 'success' (see module docstring)."""
     success_threshold: float = 0.5
+    """Success rate that ends a stage in 'success' mode."""
     success_window: int = 20
+    """Episodes the success rate is taken over in 'success' mode."""
     episode_length_s: float | None = None
     """Override of the scenario's episode length (seconds)."""
     env: dict = field(default_factory=dict)
     """Extra EnvConfig overrides, e.g. {'sim': {'warmup_s': 10}}."""
     device: str = "auto"
-    """Device of the encoder and Q-network: auto | cpu | cuda."""
+    """Device of the encoder and the agent's networks: auto | cpu | cuda."""
     checkpoint_every: int = 10_000
+    """Agent steps between checkpoints."""
     save_replay: bool = False
     """Also snapshot the replay buffer with each checkpoint (replay.npz)."""
     keep_snapshots: int = 0
     """Also keep the greedy network of the last N checkpoints as snapshots/step_NNNNNNNNN.pt (policy.pt's format), to
     choose the policy among them on validation seeds afterwards (python -m evaluation.select); 0 = keep none."""
     log_every: int = 1_000
+    """Agent steps between train.csv rows."""
     progress: bool = True
+    """Show a tqdm progress bar."""
     torch_threads: int = 0
     """torch CPU threads in the trainer; 0 = 1 when num_envs > 1 (OpenMP spin-waiting threads otherwise
     starve the SUMO worker processes: measured 6 vs 50+ steps/s on 2 cores), else torch's default."""
 
     def validate(self, where=""):
-        from .methods import METHODS
+        from .affordances import names_problem
 
+        known = methods.METHODS
         need = checker(where)
-        need(self.method in METHODS, "method", f"unknown method {self.method!r}: choose one of {', '.join(METHODS)}")
+        need(self.method in known, "method", f"unknown method {self.method!r}: choose one of {', '.join(known)}")
         need(self.replay_memory_gb > 0, "replay_memory_gb", "must be > 0")
         need(self.control in ("full", "speed"), "control", f"must be 'full' or 'speed', got {self.control!r}")
         need(self.total_steps > 0 and self.num_envs >= 1, "total_steps/num_envs", "must be positive")
         need(isinstance(self.keep_snapshots, int) and self.keep_snapshots >= 0, "keep_snapshots", "must be an integer >= 0")
-        need(0 < self.gamma <= 1 and self.lr > 0, "gamma/lr", "gamma in (0, 1], lr > 0")
+        need(0 < self.gamma <= 1, "gamma", "must be in (0, 1]")
         need(0 < self.reward_scale < 1e6 and self.reward_scale == self.reward_scale, "reward_scale", "must be a positive number")
         need(self.buffer_size >= self.batch_size > 0, "buffer_size", "must be >= batch_size > 0")
-        need(0 <= self.eps_end <= self.eps_start <= 1 and 0 < self.eps_fraction <= 1, "eps_*", "need 0 <= eps_end <= eps_start <= 1")
         need(len(self.curriculum) >= 1 and all(s.vehicles >= 0 and s.steps >= 0 and all(v >= 0 for v in s.mix)
                                                for s in self.curriculum), "curriculum",
              "needs stages with vehicles >= 0, steps >= 0 and mix counts >= 0")
         need(self.curriculum_mode in ("steps", "success"), "curriculum_mode", "must be 'steps' or 'success'")
         need(self.n_step >= 1, "n_step", f"must be >= 1, got {self.n_step}")
-        need(self.n_step == 1 or issubclass(METHODS[self.method].replay, ReplayBuffer), "n_step",
-             f"n-step returns need a state replay; method {self.method!r} uses {METHODS[self.method].replay.__name__}")
-        need(self.target_update >= 1 and self.train_every >= 1, "target_update/train_every", "must be >= 1")
-        from .affordances import names_problem
+        need(self.n_step == 1 or issubclass(known[self.method].replay, ReplayBuffer), "n_step",
+             f"n-step returns need a state replay; method {self.method!r} uses {known[self.method].replay.__name__}")
+        need(self.train_every >= 1, "train_every", "must be >= 1")
         problem = names_problem(self.affordances)
         need(problem is None, "affordances", problem)
+        # the agent's section: parsed by the method's agent config, kept resolved (every field, defaults filled in)
+        self.agent = to_dict(known[self.method].parse_agent(self.agent, f"{where}.agent" if where else "agent"))
+
+    def loop_settings(self) -> LoopSettings:
+        """What the loop tells the agent of this run."""
+        return LoopSettings(gamma=self.gamma, batch_size=self.batch_size, train_every=self.train_every,
+                            reward_scale=self.reward_scale, total_steps=self.total_steps, num_envs=self.num_envs)
 
 
 class Curriculum:
     """Stage bookkeeping; ``update`` returns the vehicle count when the stage changes."""
 
-    def __init__(self, cfg: DQNConfig):
+    def __init__(self, cfg: TrainConfig):
         self.cfg = cfg
         self.stage = 0
         self.stage_start = 0
@@ -226,7 +228,8 @@ class Curriculum:
         self.stage, self.stage_start, self.recent = int(st["stage"]), int(st["stage_start"]), list(st["recent"])
 
 
-def env_kwargs(cfg: DQNConfig, vehicles: int) -> dict:
+def env_kwargs(cfg: TrainConfig, vehicles: int) -> dict:
+    """sumo_bev.make keywords of a run's env at ``vehicles`` background vehicles."""
     kw = dict(cfg.env)
     if cfg.episode_length_s is not None:
         kw["sim"] = {**kw.get("sim", {}), "episode_length_s": cfg.episode_length_s}
@@ -245,7 +248,21 @@ EPISODE_COLUMNS = ["step", "episode", "env", "reward", "length", "length_s", "su
 TRAIN_COLUMNS = ["step", "td_loss", "q_mean", "epsilon", "stage", "vehicles", "steps_per_s", "episodes"]
 
 
-def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: int | None = None,
+RESUMABLE_CHANGES = ("total_steps", "device", "progress", "log_every", "checkpoint_every", "torch_threads",
+                     "keep_snapshots")
+"""Fields that may differ between a checkpoint's config and the run that resumes it."""
+
+
+def changed_settings(saved: TrainConfig, cfg: TrainConfig) -> list[str]:
+    """The fields (``agent.<field>`` inside the agent's section) in which ``cfg`` differs from the config a
+    checkpoint was started with, besides :data:`RESUMABLE_CHANGES`."""
+    old, new = to_dict(saved), to_dict(cfg)
+    diff = [k for k, v in old.items() if k not in RESUMABLE_CHANGES and k != "agent" and new[k] != v]
+    keys = dict.fromkeys([*old["agent"], *new["agent"]])
+    return diff + [f"agent.{k}" for k in keys if old["agent"].get(k) != new["agent"].get(k)]
+
+
+def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: int | None = None,
           instrument=None) -> dict:
     """Train; returns a summary (with seconds spent per part of the loop in 'time_s').
 
@@ -254,9 +271,9 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     """
     from torch.utils.tensorboard import SummaryWriter
 
-    from training.agents import Agent
-    from training.methods import get as get_method
-
+    method = methods.get(cfg.method)
+    agent_cfg = method.parse_agent(cfg.agent)
+    cfg = dataclasses.replace(cfg, agent=to_dict(agent_cfg))  # resolved: what config.yaml and policy.pt record
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ck_path = out / "checkpoint.pt"
@@ -264,10 +281,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
         raise FileNotFoundError(f"--resume given but {ck_path} does not exist")
     ck = torch.load(ck_path, map_location="cpu", weights_only=True) if (resume is not False and ck_path.is_file()) else None
     if ck is not None:
-        saved = from_dict(DQNConfig, ck["config"])
-        diff = [k for k, v in to_dict(saved).items() if k not in ("total_steps", "device", "progress", "log_every",
-                                                                  "checkpoint_every", "torch_threads", "keep_snapshots")
-                and to_dict(cfg)[k] != v]
+        diff = changed_settings(from_dict(TrainConfig, methods.upgrade_config(ck["config"])), cfg)
         if diff:
             raise ConfigError(f"{ck_path}: the run was started with other settings (fields: {', '.join(diff)}); "
                               f"use another --out or the same settings")
@@ -283,7 +297,6 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
         torch.set_num_threads(cfg.torch_threads or 1)
 
     # method: representation (fails early on a missing or mismatched encoder), agent, replay
-    method = get_method(cfg.method)
     method.representation.check(cfg, cfg.method)
     curriculum = Curriculum(cfg)
     base_envs = make_vector_env(env_kwargs(cfg, cfg.curriculum[0].vehicles), cfg.num_envs)
@@ -301,7 +314,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
           f"(limit replay_memory_gb={cfg.replay_memory_gb})", file=sys.stderr, flush=True)
     envs = method.representation.wrap(base_envs, rep)
     n_actions = int(envs.single_action_space.n)
-    agent: Agent = method.make_agent(rep, n_actions, cfg, device)
+    agent: Agent = method.make_agent(rep, n_actions, agent_cfg, cfg.loop_settings(), device)
     buffer = method.make_replay(rep, cfg)
     step, episodes = 0, 0
     wall_before, starts = 0.0, 1  # wall seconds of the earlier starts (to their last checkpoint), starts so far
@@ -332,20 +345,20 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                      "episodes": episodes, "updates": agent.updates, "config": to_dict(cfg),
                      "rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
                      **method.representation.policy_fields(rep), "method": cfg.method,
-                     "n_actions": n_actions, "control": cfg.control, "hidden": list(cfg.hidden),
+                     "n_actions": n_actions, "control": cfg.control, "hidden": list(agent_cfg.hidden),
                      "wall_s": wall_before + time.time() - t0, "starts": starts}, ck_path)
         if cfg.save_replay:
             with replacing(out / "replay.npz") as tmp:
                 np.savez(tmp, **{k: np.asarray(v) for k, v in buffer.state_dict().items()})
         if cfg.keep_snapshots:
-            save_atomic(policy(), out / "snapshots" / f"step_{step:09d}.pt")
+            write_policy(policy(), out / "snapshots" / f"step_{step:09d}.pt")
             for stale in sorted((out / "snapshots").glob("step_*.pt"))[:-cfg.keep_snapshots]:
                 stale.unlink()
 
     def policy() -> dict:
-        """policy.pt's payload: what evaluation needs to act greedily (evaluation.policies.read_policy_file)."""
-        return {**agent.export(), "config": to_dict(cfg), **method.representation.policy_fields(rep),
-                "n_actions": n_actions, "method": cfg.method, "control": cfg.control, "step": step}
+        """policy.pt's payload: what evaluation needs to act greedily (training/policy_file.py)."""
+        return policy_payload(agent.export(), to_dict(cfg), method.representation.policy_fields(rep), n_actions,
+                              cfg.method, cfg.control, step)
 
     # the loop
     obs, _ = envs.reset(seed=int(rng.integers(0, 2**30)))
@@ -359,7 +372,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
     if cfg.progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=cfg.total_steps, initial=step, unit="step", desc=f"dqn {cfg.method}", dynamic_ncols=True)
+        bar = tqdm(total=cfg.total_steps, initial=step, unit="step", desc=f"train {cfg.method}", dynamic_ncols=True)
     next_ck = (step // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     next_log = (step // cfg.log_every + 1) * cfg.log_every
     stop = min(cfg.total_steps, _stop_at_step or cfg.total_steps)
@@ -442,7 +455,7 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
         tb.close()
     checkpoint()
     if step >= cfg.total_steps:
-        save_atomic(policy(), out / "policy.pt")
+        write_policy(policy(), out / "policy.pt")
     envs.close()
     times["encode"] = rep.seconds
     times["env"] = times["env_and_encode"] - rep.seconds
@@ -454,47 +467,3 @@ def train(cfg: DQNConfig, out_dir, resume: bool | None = None, _stop_at_step: in
                "starts": starts, "wall_s_all_starts": wall_before + times["total"]}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
-
-
-def make_config(file=None, **overrides) -> DQNConfig:
-    data = load_yaml(file) if file else {}
-    data.update({k: v for k, v in overrides.items() if v is not None})
-    return from_dict(DQNConfig, data)
-
-
-def main(argv=None) -> int:
-    from . import methods
-
-    ap = argparse.ArgumentParser(prog="python -m training.dqn", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", help="DQNConfig YAML")
-    ap.add_argument("--out", required=True, help="run directory (resumed if it holds checkpoint.pt)")
-    ap.add_argument("--scenario")
-    ap.add_argument("--method", help="one of " + ", ".join(methods.METHODS))
-    ap.add_argument("--control", choices=["full", "speed"])
-    ap.add_argument("--encoder", help="VAE checkpoint (default: {vae_dir}/{heads}/vae.pt)")
-    ap.add_argument("--vae-dir", dest="vae_dir")
-    ap.add_argument("--steps", dest="total_steps", type=int)
-    ap.add_argument("--num-envs", dest="num_envs", type=int)
-    ap.add_argument("--seed", type=int)
-    ap.add_argument("--aggressive", type=float)
-    ap.add_argument("--device")
-    ap.add_argument("--double", dest="double_dqn", action="store_true", default=None)
-    ap.add_argument("--keep-snapshots", dest="keep_snapshots", type=int, metavar="N",
-                    help="keep the policies of the last N checkpoints in OUT/snapshots/ (choose one with "
-                         "python -m evaluation.select --run OUT)")
-    ap.add_argument("--resume", action="store_true", help="require and continue OUT/checkpoint.pt")
-    a = ap.parse_args(argv)
-    try:
-        over = {k: getattr(a, k) for k in ("scenario", "method", "control", "encoder", "vae_dir", "total_steps",
-                                           "num_envs", "seed", "aggressive", "device", "double_dqn", "keep_snapshots")}
-        cfg = make_config(a.config, **over)
-        summary = train(cfg, a.out, resume=True if a.resume else None)
-        print(json.dumps(summary, indent=1))
-    except (ConfigError, FileNotFoundError, ValueError, WorkerDied, ScenarioError, SimulationError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -20,7 +20,7 @@ Architecture
 Loss (paper eq. 7)
 ------------------
 ``L = w_rec * NLL(rgb) + w_plan * NLL(plan) + w_pred * NLL(pred) + w_kl * KL(q(z|x) || N(0, I))``
-with weights from ``training.vae.LOSS_PRESETS`` (the paper's 1, 1, 50, 50 under ``loss: paper``).
+with weights from ``training.vae.config.LOSS_PRESETS`` (the paper's 1, 1, 50, 50 under ``loss: paper``).
 Only configured heads contribute. ``pos_weight`` optionally weighs the positive pixels of the
 plan / pred masks in the optimised total (the returned terms stay the plain NLL).
 

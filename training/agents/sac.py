@@ -1,18 +1,8 @@
-"""``sac_ae`` and ``curl``: discrete soft actor-critic on BEV pixels with an auxiliary representation loss.
+"""Discrete soft actor-critic on BEV pixels: the core of ``sac_ae`` and ``curl`` and its config.
 
-The two state-of-the-art pixel baselines, on the env's own discrete actions (the same action
-set, replay, loop and evaluation as every DQN method):
-
-* ``sac_ae`` — SAC-AE (Yarats et al. 2019, "Improving sample efficiency in model-free
-  reinforcement learning from images"): a deterministic auto-encoder regularised as an RAE
-  (latent L2 penalty λ_z = 1e-6, decoder weight decay λ_θ = 1e-7) reconstructs the
-  (5-bit, centred) observation from the encoder's latent; the reconstruction loss and the
-  critic's loss train the encoder.
-* ``curl`` — CURL (Laskin et al. 2020, "Contrastive unsupervised representations for
-  reinforcement learning"): random crops of each frame; a bilinear InfoNCE loss (learned W)
-  between the query (online encoder, crop 1) and the key (momentum encoder = the critic's
-  target encoder, an EMA, crop 2) trains the encoder beside the critic's loss. Stored at
-  64×64, cropped to 56×56 (``sac.curl.crop``; CURL: 100 -> 84); acting uses the centre crop.
+The two state-of-the-art pixel baselines (training/agents/sac_ae.py, training/agents/curl.py) are
+this agent plus an auxiliary representation loss, on the env's own discrete actions (the same
+action set, replay, loop and evaluation as every DQN method).
 
 **Discrete SAC** (Christodoulou 2019, "Soft actor-critic for discrete action settings"), not
 the papers' continuous SAC: the actor outputs a categorical distribution π(·|s) over the
@@ -37,7 +27,7 @@ encoder (not only its conv layers) shared by actor and critic, and CURL's encode
 per contrastive update (its reference code steps it twice, through two optimisers).
 
 **α is in the env's reward units** (per decision, before ``reward_scale``): the agent learns on
-rewards × ``reward_scale`` (DQNConfig, 0.01 by default), so its internal temperature is
+rewards × ``reward_scale`` (the loop's, 0.01 by default), so its internal temperature is
 α · ``reward_scale`` — the same policies as SAC on unscaled rewards with temperature α. The papers'
 α₀ = 0.1 is for DeepMind-Control rewards of 0..1 per env step (up to about 8 per agent step with action
 repeat); this env pays about -0.5..+5 per decision (time term, speed term at 10 m/s), so 0.1 has the
@@ -47,80 +37,34 @@ about ``alpha_lr`` per update, about 0.56 over a 45 k-decision run with one acto
 decisions, so α ended at 0.060 in both runs, π stayed uniform (entropy 1.098 = log 3 on dataset frames),
 and the agents never once reached the goal in training (0 of 238 / 231 episodes on the roundabout).
 
-Run-level settings come from :class:`training.dqn.DQNConfig` (gamma, batch_size, train_every,
-learning_starts, reward_scale, buffer_size); the DQN-only ones (lr, hidden, double_dqn,
-target_update, eps_*) are not used. ``exploration()`` is the current α in reward units (logged in
-the 'epsilon' column).
+Run-level settings come from the loop (:class:`training.agents.base.LoopSettings`: gamma, batch_size,
+train_every, reward_scale); ``exploration()`` is the current α in reward units (logged in the
+'epsilon' column).
 """
 from __future__ import annotations
 
 import copy
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .agents import mlp, sample_categorical
+from sumo_bev.config import checker, from_dict, to_dict
+
+from .base import AgentConfig, LoopSettings, mlp, sample_categorical
 from .pixel_dqn import CNNConfig, conv_layers, conv_sizes, pixels_in
 
-
-@dataclass
-class SACAEConfig:
-    """The auto-encoder of ``sac_ae`` (SAC-AE's values)."""
-
-    encoder_lr: float = 1e-3
-    """Adam learning rate of the encoder under the reconstruction loss (its own optimiser, as in SAC-AE)."""
-    decoder_lr: float = 1e-3
-    """Adam learning rate of the decoder."""
-    latent_lambda: float = 1e-6
-    """λ_z: weight of the latent L2 penalty 0.5·‖z‖² (RAE regulariser)."""
-    decoder_weight_lambda: float = 1e-7
-    """λ_θ: L2 weight decay of the decoder (Adam weight_decay)."""
-    bits: int = 5
-    """The reconstruction target is the observation quantised to this many bits, scaled to [-0.5, 0.5)
-    with uniform dequantisation noise (SAC-AE's preprocess_obs)."""
-    update_freq: int = 1
-    """Gradient steps between auto-encoder updates."""
-
-    def validate(self, where=""):
-        from sumo_bev.config import checker
-
-        need = checker(where)
-        need(self.encoder_lr > 0 and self.decoder_lr > 0, "encoder_lr/decoder_lr", "must be > 0")
-        need(self.latent_lambda >= 0 and self.decoder_weight_lambda >= 0, "latent_lambda/decoder_weight_lambda",
-             "must be >= 0")
-        need(1 <= self.bits <= 8 and self.update_freq >= 1, "bits/update_freq", "bits in 1..8, update_freq >= 1")
+VARIANT_SECTIONS = ("ae", "curl")
+"""The variants' own sections of a ``sac`` mapping written before each variant had its config (both in one)."""
 
 
 @dataclass
-class CURLConfig:
-    """The contrastive part of ``curl`` (CURL's values, crop sized for the 64x64 BEV)."""
-
-    crop: int = 56
-    """Side of the random crops (training) and the centre crop (acting) taken from the (padded) frame.
-    CURL renders 100 and crops 84; the BEV is stored at 64 and cropped to 56 (a ±4 px shift)."""
-    pad: int = 0
-    """Replicate-pad the frame by this many pixels before cropping (0 = CURL's crop; pad 4 with crop 64 =
-    DrQ's shift, which keeps the whole view when acting)."""
-    encoder_lr: float = 1e-3
-    """Adam learning rate of the encoder and W under the contrastive loss."""
-    update_freq: int = 1
-    """Gradient steps between contrastive updates."""
-
-    def validate(self, where=""):
-        from sumo_bev.config import checker
-
-        need = checker(where)
-        need(self.crop >= 8 and self.pad >= 0, "crop/pad", "crop >= 8 pixels, pad >= 0")
-        need(self.encoder_lr > 0 and self.update_freq >= 1, "encoder_lr/update_freq", "lr > 0, update_freq >= 1")
-
-
-@dataclass
-class SACConfig:
-    """Discrete SAC core of ``sac_ae`` and ``curl`` (training/sac.py); ``ae`` and ``curl`` hold each variant's part."""
+class SACConfig(AgentConfig):
+    """Discrete SAC core of SAC-AE and CURL; their configs (training/agents/sac_ae.py, curl.py) add their part."""
 
     cnn: CNNConfig = field(default_factory=lambda: CNNConfig(features=50))
     """Encoder: pixel_dqn's conv layers, then linear -> ``features`` (SAC-AE/CURL: 50) -> LayerNorm (-> tanh in sac_ae)."""
@@ -148,14 +92,23 @@ class SACConfig:
     """Gradient steps between actor and α updates."""
     target_update_freq: int = 2
     """Gradient steps between target updates."""
-    ae: SACAEConfig = field(default_factory=SACAEConfig)
-    """sac_ae's auto-encoder."""
-    curl: CURLConfig = field(default_factory=CURLConfig)
-    """curl's crops and contrastive loss."""
+
+    SECTION: ClassVar[str] = ""
+    """The key of a variant's own section (``ae``, ``curl``) in a stored ``sac`` mapping."""
+    LEGACY_KEYS = ("sac",)
+
+    @classmethod
+    def section(cls, sac: dict) -> dict:
+        """The keys of a stored ``sac`` mapping this config takes: an old one (a run before the ``agent:`` section,
+        or its policy.pt) holds the sections of both variants, ``ae`` and ``curl``; the other variant's is dropped."""
+        return {k: v for k, v in dict(sac or {}).items() if k not in VARIANT_SECTIONS or k == cls.SECTION}
+
+    @classmethod
+    def from_legacy(cls, flat: dict) -> dict:
+        """An old flat trainer config held this agent's settings in its ``sac`` section."""
+        return cls.section(flat.get("sac") or {})
 
     def validate(self, where=""):
-        from sumo_bev.config import checker
-
         need = checker(where)
         need(all(v > 0 for v in (self.actor_lr, self.critic_lr, self.alpha_lr, self.init_alpha)),
              "actor_lr/critic_lr/alpha_lr/init_alpha", "must be > 0")
@@ -191,29 +144,6 @@ class SACEncoder(nn.Module):
         return torch.tanh(z) if self.tanh else z
 
 
-class SACDecoder(nn.Module):
-    """sac_ae's decoder, the encoder mirrored: linear -> the last conv map, transposed convs back to (C, H, W)."""
-
-    def __init__(self, obs_shape, cnn: CNNConfig):
-        super().__init__()
-        sizes = conv_sizes(obs_shape, cnn)
-        self.top = (cnn.channels[-1], *sizes[-1])
-        self.fc = nn.Linear(cnn.features, int(np.prod(self.top)))
-        outs = [obs_shape[0]] + list(cnn.channels[:-1])
-        layers = []
-        for i in reversed(range(len(cnn.channels))):
-            (h_out, w_out), (h_in, w_in) = sizes[i], sizes[i + 1]
-            k, s = cnn.kernels[i], cnn.strides[i]
-            pad = (h_out - ((h_in - 1) * s + k), w_out - ((w_in - 1) * s + k))  # < s: restores the floor of the conv
-            layers.append(nn.ConvTranspose2d(cnn.channels[i], outs[i], k, s, output_padding=pad))
-            if i > 0:
-                layers.append(nn.ReLU())
-        self.deconv = nn.Sequential(*layers)
-
-    def forward(self, z):
-        return self.deconv(F.relu(self.fc(z)).view(-1, *self.top))
-
-
 class TwinQ(nn.Module):
     """Two critic heads: latent -> Q(s, ·) for every action, each."""
 
@@ -226,48 +156,24 @@ class TwinQ(nn.Module):
         return self.q1(z), self.q2(z)
 
 
-def crop_at(x: torch.Tensor, size: int, pad: int, oy: np.ndarray | None = None, ox: np.ndarray | None = None):
-    """(B, C, H, W) -> (B, C, size, size): replicate-pad by ``pad``, then crop at per-sample offsets (oy, ox);
-    None = the centre crop. Values and dtype are kept (uint8 in, uint8 out)."""
-    if pad:
-        x = F.pad(x.float(), (pad, pad, pad, pad), mode="replicate").to(x.dtype)
-    b, _, h, w = x.shape
-    if size > h or size > w:
-        raise ValueError(f"crop {size} is larger than the (padded) frame {h}x{w}")
-    if oy is None:
-        y0, x0 = (h - size) // 2, (w - size) // 2
-        return x[:, :, y0:y0 + size, x0:x0 + size]
-    r = torch.arange(size, device=x.device)
-    rows = torch.as_tensor(oy, device=x.device)[:, None] + r
-    cols = torch.as_tensor(ox, device=x.device)[:, None] + r
-    bi = torch.arange(b, device=x.device)[:, None, None]
-    return x[bi, :, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2)  # (B, s, s, C) -> (B, C, s, s)
-
-
-def random_crop(x: torch.Tensor, size: int, pad: int, rng: np.random.Generator) -> torch.Tensor:
-    """An independent random crop per sample (offsets from ``rng``)."""
-    h, w = x.shape[-2] + 2 * pad, x.shape[-1] + 2 * pad
-    return crop_at(x, size, pad, rng.integers(0, h - size + 1, len(x)), rng.integers(0, w - size + 1, len(x)))
-
-
 class SACPolicy(nn.Module):
-    """The greedy network evaluation loads: uint8 BEV -> (centre crop, curl) -> encoder -> actor logits.
-    argmax of the logits = argmax of π = the greedy action."""
+    """The greedy network evaluation loads: uint8 BEV -> (``view``: the centre crop in curl) -> encoder -> actor
+    logits. argmax of the logits = argmax of π = the greedy action."""
 
-    def __init__(self, encoder: SACEncoder, actor: nn.Module, crop: int | None = None, pad: int = 0):
+    def __init__(self, encoder: SACEncoder, actor: nn.Module):
         super().__init__()
         self.encoder, self.actor = encoder, actor
-        self.crop, self.pad = crop, pad
 
     def view(self, x):
-        return x if self.crop is None else crop_at(x, self.crop, self.pad)
+        """The encoder's input from a uint8 BEV batch (the frame as it is)."""
+        return x
 
     def forward(self, x):
         return self.actor(self.encoder(self.view(x)))
 
 
 # --------------------------------------------------------------------------------------
-# agents
+# the agent
 # --------------------------------------------------------------------------------------
 
 
@@ -279,22 +185,24 @@ def soft_update(net: nn.Module, target: nn.Module, tau: float) -> None:
 
 class SACAgent:
     """Discrete SAC on BEV pixels (module docstring); :class:`SACAEAgent` and :class:`CURLAgent` add their
-    representation loss (``aux_step``) and, for CURL, the crops (``views``). Fits :class:`training.agents.Agent`."""
+    representation loss (``aux_step``) and, for CURL, the crops (``views``). Fits :class:`training.agents.base.Agent`."""
 
+    config_class = SACConfig
+    """The ``agent:`` section of a run of this agent (each variant has its own)."""
     tanh = True
     """tanh on the encoder's output (SAC-AE: yes; CURL: no)."""
 
     def __init__(self, obs_shape, n_actions: int, sac: SACConfig | None = None, gamma: float = 0.99,
                  batch_size: int = 64, train_every: int = 1, reward_scale: float = 1.0,
                  device: str | torch.device = "cpu"):
-        """``reward_scale``: the factor the replay's rewards carry (DQNConfig.reward_scale); α is in the
+        """``reward_scale``: the factor the replay's rewards carry (the loop's reward_scale); α is in the
         unscaled units, so the agent's temperature is α × reward_scale."""
         self.device = torch.device(device)
         self.reward_scale = float(reward_scale)
         self.obs_shape = tuple(int(d) for d in obs_shape)
         self.n_actions, self.gamma = int(n_actions), float(gamma)
         self.batch_size, self.train_every = int(batch_size), int(train_every)
-        self.sac = sac = sac or SACConfig()
+        self.sac = sac = sac or self.config_class()
         self.input_shape = self.encoder_input_shape(self.obs_shape, sac)
         self.encoder = SACEncoder(self.input_shape, sac.cnn, self.tanh).to(self.device)
         f = self.encoder.features
@@ -316,11 +224,11 @@ class SACAgent:
 
     # -- construction, per variant ------------------------------------------------------
     @staticmethod
-    def encoder_input_shape(obs_shape, sac: SACConfig):
+    def encoder_input_shape(obs_shape, sac):
         return tuple(obs_shape)
 
     @staticmethod
-    def make_policy(encoder, actor, sac: SACConfig) -> SACPolicy:
+    def make_policy(encoder, actor, sac) -> SACPolicy:
         return SACPolicy(encoder, actor)
 
     def build_aux(self) -> None:
@@ -329,10 +237,11 @@ class SACAgent:
         self.aux_opt = None
 
     @classmethod
-    def from_config(cls, obs_shape, n_actions: int, cfg, device) -> "SACAgent":
-        """The agent of a run of ``cfg`` (a DQNConfig: its ``sac`` section and run-level gamma, batch, schedule)."""
-        return cls(obs_shape, n_actions, cfg.sac, gamma=cfg.gamma, batch_size=cfg.batch_size,
-                   train_every=cfg.train_every, reward_scale=cfg.reward_scale, device=device)
+    def from_config(cls, obs_shape, n_actions: int, cfg: SACConfig, run: LoopSettings, device) -> "SACAgent":
+        """The agent of a run: its ``agent:`` section ``cfg`` and the loop's gamma, batch size, update frequency
+        and reward scale."""
+        return cls(obs_shape, n_actions, cfg, gamma=run.gamma, batch_size=run.batch_size,
+                   train_every=run.train_every, reward_scale=run.reward_scale, device=device)
 
     # -- acting --------------------------------------------------------------------------
     @property
@@ -462,108 +371,16 @@ class SACAgent:
 
     def export(self) -> dict:
         """policy.pt payload: ``q`` = the greedy network's weights (encoder + actor head; argmax of its logits is
-        the greedy action), the input shape and the ``sac`` section that sizes it."""
-        from sumo_bev.config import to_dict
-
+        the greedy action), the input shape and the agent's config (``sac``) that sizes it."""
         return {"q": self.policy.state_dict(), "obs_shape": list(self.obs_shape), "sac": to_dict(self.sac),
                 "hidden": list(self.sac.hidden)}
 
     @classmethod
     def greedy_network(cls, payload: dict, state_dim: int, n_actions: int) -> nn.Module:
         """The greedy network of an exported agent (uint8 BEV -> actor logits), for evaluation."""
-        from sumo_bev.config import from_dict
-
-        sac = from_dict(SACConfig, payload["sac"] or {})
+        sac = from_dict(cls.config_class, cls.config_class.section(payload["sac"] or {}))
         obs_shape = tuple(payload["obs_shape"])
         enc = SACEncoder(cls.encoder_input_shape(obs_shape, sac), sac.cnn, cls.tanh)
         pol = cls.make_policy(enc, mlp(enc.features, sac.hidden, n_actions), sac)
         pol.load_state_dict(payload["q"])
         return pol
-
-
-class SACAEAgent(SACAgent):
-    """``sac_ae``: discrete SAC + SAC-AE's regularised auto-encoder (reconstruction of the 5-bit observation)."""
-
-    tanh = True
-
-    def build_aux(self) -> None:
-        ae = self.sac.ae
-        self.decoder = SACDecoder(self.input_shape, self.sac.cnn).to(self.device)
-        self.aux = {"decoder": self.decoder}
-        self.aux_opt = {"encoder": torch.optim.Adam(self.encoder.parameters(), lr=ae.encoder_lr),
-                        "decoder": torch.optim.Adam(self.decoder.parameters(), lr=ae.decoder_lr,
-                                                    weight_decay=ae.decoder_weight_lambda)}
-
-    def target(self, obs: torch.Tensor) -> torch.Tensor:
-        """SAC-AE's reconstruction target: ``bits``-bit quantised, in [-0.5, 0.5), uniform dequantisation noise."""
-        bins = 2 ** self.sac.ae.bits
-        x = torch.floor(obs.float() / 2 ** (8 - self.sac.ae.bits)) / bins
-        return x + torch.rand_like(x) / bins - 0.5
-
-    def reconstruction_loss(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        z = self.encoder(obs)
-        rec = F.mse_loss(self.decoder(z), self.target(obs))
-        return rec, (0.5 * z.pow(2).sum(1)).mean()
-
-    def aux_step(self, batch, obs, rng, step) -> dict:
-        ae = self.sac.ae
-        if step % ae.update_freq:
-            return {}
-        rec, latent = self.reconstruction_loss(obs)
-        loss = rec + ae.latent_lambda * latent
-        for o in self.aux_opt.values():
-            o.zero_grad(set_to_none=True)
-        loss.backward()
-        for o in self.aux_opt.values():
-            o.step()
-        return {"rec_loss": float(rec.detach()), "latent_l2": float(latent.detach())}
-
-
-class CURLAgent(SACAgent):
-    """``curl``: discrete SAC on random crops + CURL's bilinear InfoNCE with a momentum (target) encoder."""
-
-    tanh = False
-
-    @staticmethod
-    def encoder_input_shape(obs_shape, sac: SACConfig):
-        c = sac.curl
-        if c.crop > min(obs_shape[-2:]) + 2 * c.pad:
-            raise ValueError(f"curl: crop {c.crop} is larger than the frame {tuple(obs_shape[-2:])} padded by {c.pad}")
-        return (obs_shape[0], c.crop, c.crop)
-
-    @staticmethod
-    def make_policy(encoder, actor, sac: SACConfig) -> SACPolicy:
-        return SACPolicy(encoder, actor, crop=sac.curl.crop, pad=sac.curl.pad)
-
-    def build_aux(self) -> None:
-        f = self.encoder.features
-        self.curl_w = nn.Module()
-        self.curl_w.W = nn.Parameter(torch.rand(f, f, device=self.device))  # CURL's initialisation
-        self.aux = {"W": self.curl_w}
-        self.aux_opt = {"cpc": torch.optim.Adam([*self.encoder.parameters(), self.curl_w.W], lr=self.sac.curl.encoder_lr)}
-
-    def crop(self, x, rng) -> torch.Tensor:
-        return random_crop(self._obs(x), self.sac.curl.crop, self.sac.curl.pad, rng)
-
-    def views(self, batch, rng):
-        return self.crop(batch["state"], rng), self.crop(batch["next_state"], rng)
-
-    def contrastive_loss(self, anchor: torch.Tensor, positive: torch.Tensor) -> torch.Tensor:
-        """InfoNCE with bilinear logits q^T W k: query = online encoder(anchor), key = momentum encoder(positive);
-        the positives are the diagonal of the (B, B) logits."""
-        q = self.encoder(anchor)
-        with torch.no_grad():
-            k = self.encoder_target(positive)
-        logits = q @ (self.curl_w.W @ k.T)
-        logits = logits - logits.max(dim=1, keepdim=True).values
-        return F.cross_entropy(logits, torch.arange(len(logits), device=logits.device))
-
-    def aux_step(self, batch, obs, rng, step) -> dict:
-        if step % self.sac.curl.update_freq:
-            return {}
-        loss = self.contrastive_loss(obs, self.crop(batch["state"], rng))  # anchor = the critic's crop
-        opt = self.aux_opt["cpc"]
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        return {"curl_loss": float(loss.detach())}

@@ -3,8 +3,10 @@
 No VAE: the Q-network is a small convolutional encoder (Nature-DQN shaped, Mnih et al.
 2015, narrowed for a CPU) followed by the same MLP head as the latent DQN, trained by the TD
 loss alone (the gradient flows into the encoder). Everything else is the latent DQN's
-(:class:`training.agents.DQNAgent`: Double DQN, Huber loss, hard target copies, epsilon-greedy),
-so the two differ only in the representation.
+(:class:`training.agents.dqn.DQNAgent`: Double DQN, Huber loss, hard target copies, epsilon-greedy),
+so the two differ only in the representation. Its config, :class:`PixelDQNAgentConfig`, is the DQN's
+plus the encoder's (``cnn``). The conv helpers here (``conv_layers``, ``conv_sizes``, ``pixels_in``)
+are the convolutional part of every pixel encoder (sac_ae and curl too).
 
 Encoder (defaults of :class:`CNNConfig`), on a (B, 11, 64, 64) batch scaled to [0, 1]:
 conv 11->32 8x8/4 (15x15) -> ReLU -> conv 32->64 4x4/2 (6x6) -> ReLU -> conv 64->64 3x3/1
@@ -18,7 +20,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from .agents import DQNAgent, mlp
+from sumo_bev.config import checker
+
+from .base import LoopSettings, mlp
+from .dqn import DQNAgent, DQNAgentConfig
 
 
 @dataclass
@@ -35,8 +40,6 @@ class CNNConfig:
     """Width of the feature layer after the convolutions (Nature DQN: 512; halved for the CPU)."""
 
     def validate(self, where=""):
-        from sumo_bev.config import checker
-
         need = checker(where)
         need(len(self.channels) == len(self.kernels) == len(self.strides) >= 1, "channels/kernels/strides",
              "need one entry per conv layer, at least one layer")
@@ -46,7 +49,7 @@ class CNNConfig:
 
 def conv_layers(in_channels: int, cfg: CNNConfig) -> list[nn.Module]:
     """Conv-ReLU layers of ``cfg`` (no padding), the convolutional part of every pixel encoder
-    (dqn_cnn_e2e here, sac_ae and curl in training/sac.py)."""
+    (dqn_cnn_e2e here, sac_ae and curl in training/agents/sac.py)."""
     layers, c = [], int(in_channels)
     for out, k, s in zip(cfg.channels, cfg.kernels, cfg.strides):
         layers += [nn.Conv2d(c, out, k, s), nn.ReLU()]
@@ -100,31 +103,14 @@ class PixelQNetwork(nn.Module):
         return self.head(self.encoder(x))
 
 
-class PixelInput:
-    """The pixel methods' representation: the uint8 BEV batch as it is (the agent's network encodes it)."""
+@dataclass
+class PixelDQNAgentConfig(DQNAgentConfig):
+    """Hyper-parameters of the pixel DQN: the DQN's (:class:`DQNAgentConfig`) and its CNN encoder's."""
 
-    kind = "pixels"
-    checkpoint = ""
-    heads: tuple[str, ...] = ()
-    use_hazard = False
+    cnn: CNNConfig = field(default_factory=CNNConfig)
+    """Pixel encoder (conv layers, then one linear feature layer)."""
 
-    def __init__(self, obs_shape):
-        self.state_shape = tuple(int(d) for d in obs_shape)
-        self.state_dim = int(np.prod(self.state_shape))
-        self.input_shape = self.state_shape
-        self.device = torch.device("cpu")  # observations stay numpy; the agent moves them
-        self.seconds = 0.0  # nothing to encode outside the agent
-
-    def __call__(self, bev: np.ndarray) -> np.ndarray:
-        x = np.asarray(bev)
-        if x.ndim == len(self.state_shape):
-            x = x[None]
-        if tuple(x.shape[1:]) != self.state_shape:
-            raise ValueError(f"observation shape {tuple(x.shape[1:])} does not match the policy's input {self.state_shape}")
-        return x
-
-    def describe(self) -> dict:
-        return {"input": "bev_uint8", "obs_shape": list(self.state_shape)}
+    LEGACY_KEYS = DQNAgentConfig.LEGACY_KEYS + ("cnn",)
 
 
 class PixelDQNAgent(DQNAgent):
@@ -132,13 +118,17 @@ class PixelDQNAgent(DQNAgent):
     network is a hard copy of all of it. Observations stay uint8 up to the network (4x less to move
     to a GPU than float32)."""
 
+    config_class = PixelDQNAgentConfig
+    """The ``agent:`` section of a run of this agent."""
+
     def __init__(self, obs_shape, n_actions: int, hidden=(128, 64), cnn: CNNConfig | None = None, **dqn):
         self.obs_shape, self.cnn = tuple(int(d) for d in obs_shape), cnn or CNNConfig()
         super().__init__(0, n_actions, hidden, q=PixelQNetwork(self.obs_shape, n_actions, hidden, self.cnn), **dqn)
 
     @classmethod
-    def from_config(cls, obs_shape, n_actions: int, cfg, device) -> "PixelDQNAgent":
-        return cls(obs_shape, n_actions, cfg.hidden, cfg.cnn, **cls.schedule(cfg, device))
+    def from_config(cls, obs_shape, n_actions: int, cfg: PixelDQNAgentConfig, run: LoopSettings,
+                    device) -> "PixelDQNAgent":
+        return cls(obs_shape, n_actions, cfg.hidden, cfg.cnn, **cls.schedule(cfg, run, device))
 
     @torch.no_grad()
     def greedy(self, obs: np.ndarray) -> np.ndarray:

@@ -1,83 +1,54 @@
-"""Agents for the closed-loop trainer: the interface every method's agent fits, and the paper's DQN.
+"""The paper's DQN agent (Mnih et al. 2015, Double DQN optional) on latent states, and its config.
 
-The trainer (training/dqn.py) only talks to an :class:`Agent` (a checked Protocol): ``act``
-(explore or greedy), ``observe``, ``update`` (the agent owns its gradient and target-update
-schedule), ``state_dict``/``load_state_dict`` (the whole agent, encoder included) and
-``export`` (what evaluation loads). Which agent a method uses is in training/methods.py;
-the pixel DQN (its own CNN encoder) is in training/pixel_dqn.py, replays in training/replay.py.
+:class:`DQNAgentConfig` is the ``agent:`` section of a DQN method's run (learning rate, Q-network
+layers, Double DQN, target copies, the epsilon schedule); run-level settings (gamma, batch size,
+update frequency, total steps) come from the loop as :class:`training.agents.base.LoopSettings`.
+:class:`DQNAgent` also carries the pixel DQN (training/agents/pixel_dqn.py), which passes its own
+network.
 """
 from __future__ import annotations
 
 import copy
-from typing import Callable, Protocol, runtime_checkable
+from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sumo_bev.config import checker
 
-@runtime_checkable
-class Agent(Protocol):
-    """What the trainer (training/dqn.py) and the method registry (training/methods.py) need of an agent.
-
-    Observations are what the method's representation gives: latent states (B, d) float32 for
-    the frozen-VAE methods, uint8 BEV images (B, 11, H, W) for the pixel methods.
-    """
-
-    n_actions: int
-
-    def act(self, obs: np.ndarray, rng: np.random.Generator | None = None, step: int | None = None) -> np.ndarray:
-        """Actions (B,) for a batch; ``step`` = agent steps so far: explore as the agent's schedule says at that
-        step (needs ``rng``); ``step=None``: greedy."""
-
-    def exploration(self, step: int) -> float:
-        """The exploration level at ``step`` (DQN: epsilon), logged as 'epsilon'."""
-
-    def observe(self, obs: np.ndarray) -> None:
-        """New observations from the environments (running input statistics, if the agent keeps any)."""
-
-    def update(self, replay, rng: np.random.Generator) -> dict | None:
-        """One update opportunity (the trainer calls it once per vector step after learning starts): the agent
-        decides whether to sample ``replay`` and take a gradient step, and when to update its targets. Returns
-        the losses of a gradient step, None when it took none."""
-
-    def state_dict(self) -> dict:
-        """Everything to resume: networks (encoder included), targets, optimisers, counters."""
-
-    def load_state_dict(self, state: dict) -> None: ...
-
-    def export(self) -> dict:
-        """The weights and sizes evaluation needs to act greedily (written into policy.pt)."""
-
-    @staticmethod
-    def behaviour_action(out: torch.Tensor, rng: np.random.Generator, config: dict) -> np.ndarray:
-        """Actions (B,) of the training-time behaviour policy at the end of training, from the exported greedy
-        network's output ``out`` (B, A) and the run's resolved config (evaluation's ``--act behaviour``)."""
+from .base import AgentConfig, LoopSettings, epsilon_greedy, linear_epsilon, mlp
 
 
-def epsilon_greedy(actions: np.ndarray, epsilon: float, n_actions: int, rng: np.random.Generator) -> np.ndarray:
-    """``actions`` (B,) with each replaced, with probability ``epsilon``, by a uniform random action (in place)."""
-    explore = rng.random(len(actions)) < epsilon
-    if explore.any():
-        actions[explore] = rng.integers(0, n_actions, int(explore.sum()))
-    return actions
+@dataclass
+class DQNAgentConfig(AgentConfig):
+    """Hyper-parameters of the DQN agent (defaults: the paper's agent, sized for this CPU)."""
 
+    lr: float = 1e-4
+    """Adam learning rate."""
+    hidden: list[int] = field(default_factory=lambda: [128, 64])
+    """Hidden layers of the Q-network (paper: 128, 64)."""
+    double_dqn: bool = True
+    """Double DQN targets (False = the paper's standard DQN)."""
+    target_update: int = 1_000
+    """tau: agent steps between target-network copies."""
+    eps_start: float = 1.0
+    """Epsilon at the start of training."""
+    eps_end: float = 0.05
+    """Epsilon after the decay (and the behaviour policy at the end of training)."""
+    eps_fraction: float = 0.3
+    """Share of total_steps over which epsilon decays linearly."""
 
-def sample_categorical(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One action per row of the probabilities ``p`` (B, A), drawn with ``rng`` (inverse CDF)."""
-    u = rng.random(len(p))[:, None]
-    return np.minimum((np.cumsum(p, axis=1) < u).sum(axis=1), p.shape[1] - 1).astype(np.int64)
+    LEGACY_KEYS = ("lr", "hidden", "double_dqn", "target_update", "eps_start", "eps_end", "eps_fraction")
 
-
-def mlp(d_in: int, hidden, d_out: int) -> nn.Sequential:
-    """Linear-ReLU layers of sizes ``hidden``, then a linear output layer."""
-    layers, d = [], d_in
-    for h in hidden:
-        layers += [nn.Linear(d, h), nn.ReLU()]
-        d = h
-    layers.append(nn.Linear(d, d_out))
-    return nn.Sequential(*layers)
+    def validate(self, where=""):
+        need = checker(where)
+        need(self.lr > 0, "lr", "must be > 0")
+        need(0 <= self.eps_end <= self.eps_start <= 1 and 0 < self.eps_fraction <= 1, "eps_*",
+             "need 0 <= eps_end <= eps_start <= 1")
+        need(self.target_update >= 1, "target_update", "must be >= 1")
 
 
 class QNetwork(nn.Module):
@@ -134,15 +105,6 @@ class QNetwork(nn.Module):
         return super().load_state_dict(sd, strict=strict, assign=assign)
 
 
-def linear_epsilon(start: float, end: float, fraction: float, total_steps: int) -> Callable[[int], float]:
-    """epsilon(step): linear from ``start`` to ``end`` over the first ``fraction`` of ``total_steps``, then ``end``."""
-    def epsilon(step: int) -> float:
-        frac = min(1.0, step / max(1.0, fraction * total_steps))
-        return start + frac * (end - start)
-
-    return epsilon
-
-
 class DQNAgent:
     """Standard DQN (Mnih et al. 2015) with a target network; ``double=True`` gives Double DQN.
 
@@ -152,6 +114,9 @@ class DQNAgent:
     a gradient step on ``batch_size`` transitions, every ``target_every``-th copies the
     online network into the target (a hard copy).
     """
+
+    config_class = DQNAgentConfig
+    """The ``agent:`` section of a run of this agent."""
 
     def __init__(self, state_dim: int, n_actions: int, hidden=(128, 64), lr: float = 1e-4, gamma: float = 0.99,
                  double: bool = False, grad_clip: float = 10.0, device: str | torch.device = "cpu",
@@ -170,17 +135,18 @@ class DQNAgent:
         self.gradient_steps = 0
 
     @classmethod
-    def from_config(cls, state_shape, n_actions: int, cfg, device) -> "DQNAgent":
-        """The agent of a run of ``cfg`` (a DQNConfig) on states of ``state_shape``."""
-        return cls(int(state_shape[0]), n_actions, cfg.hidden, **cls.schedule(cfg, device))
+    def from_config(cls, state_shape, n_actions: int, cfg: DQNAgentConfig, run: LoopSettings, device) -> "DQNAgent":
+        """The agent of a run: its ``agent:`` section ``cfg`` and the loop's ``run`` settings, on states of
+        ``state_shape``."""
+        return cls(int(state_shape[0]), n_actions, cfg.hidden, **cls.schedule(cfg, run, device))
 
     @staticmethod
-    def schedule(cfg, device) -> dict:
-        """Optimiser and schedule arguments from a DQNConfig: target copies every ``target_update`` agent
-        steps = every ``target_update // num_envs`` update opportunities (one per vector step)."""
-        return dict(lr=cfg.lr, gamma=cfg.gamma, double=cfg.double_dqn, device=device, batch_size=cfg.batch_size,
-                    train_every=cfg.train_every, target_every=max(1, cfg.target_update // cfg.num_envs),
-                    epsilon=linear_epsilon(cfg.eps_start, cfg.eps_end, cfg.eps_fraction, cfg.total_steps))
+    def schedule(cfg: DQNAgentConfig, run: LoopSettings, device) -> dict:
+        """Optimiser and schedule arguments: target copies every ``target_update`` agent steps = every
+        ``target_update // num_envs`` update opportunities (one per vector step)."""
+        return dict(lr=cfg.lr, gamma=run.gamma, double=cfg.double_dqn, device=device, batch_size=run.batch_size,
+                    train_every=run.train_every, target_every=max(1, cfg.target_update // run.num_envs),
+                    epsilon=linear_epsilon(cfg.eps_start, cfg.eps_end, cfg.eps_fraction, run.total_steps))
 
     @torch.no_grad()
     def greedy(self, states: np.ndarray) -> np.ndarray:
@@ -202,11 +168,10 @@ class DQNAgent:
     @staticmethod
     def behaviour_action(out: torch.Tensor, rng: np.random.Generator, config: dict) -> np.ndarray:
         """The behaviour policy at the end of training, from the greedy network's output ``out`` (B, A) = Q:
-        epsilon-greedy with epsilon = the run's ``eps_end`` (``config``: the run's resolved DQNConfig)."""
-        from .dqn import DQNConfig
-
+        epsilon-greedy with epsilon = the run's ``eps_end`` (``config``: the run's config, its ``agent`` section)."""
         a = out.argmax(dim=1).cpu().numpy().astype(np.int64)
-        return epsilon_greedy(a, float(config.get("eps_end", DQNConfig.eps_end)), out.shape[1], rng)
+        eps = (config.get("agent") or {}).get("eps_end", DQNAgentConfig.eps_end)
+        return epsilon_greedy(a, float(eps), out.shape[1], rng)
 
     def update(self, replay, rng: np.random.Generator) -> dict | None:
         """One update opportunity: maybe a gradient step (every ``train_every``), maybe a target copy."""

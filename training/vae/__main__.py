@@ -1,0 +1,95 @@
+"""Train the multi-head VAE (paper §IV-B, §V-B) on a sumo-bev dataset (``python -m training.vae``).
+
+    python -m training.vae --data data/bev --out runs/vae/full                  # cpu profile
+    python -m training.vae --data data/bev --out runs/vae/rec --heads rec
+    python -m training.vae --data data/bev --out runs/vae/p --profile paper --device cuda
+    python -m training.vae --bench [--data DIR]                                  # JSON speed figures
+
+Hyper-parameters live in :class:`training.vae.config.VAEConfig` (one docstring per field, the help
+of its flag). Precedence: dataclass defaults (= the paper profile) < ``--profile`` overrides <
+``--config`` YAML < ``--set FIELD=VALUE`` < the flags. The resolved configuration is written to
+``OUT/config.yaml``.
+
+A run writes into ``OUT``: ``checkpoint.pt`` (latest; resumable), ``vae.pt`` (final weights),
+``config.yaml``, ``run.yaml`` (resolved device/precision/loader/split), ``train.csv`` (loss
+terms every ``log_every`` steps), ``val.csv`` (per-head validation loss per epoch),
+``val_curves.png`` (those per-head curves; a warning is printed after an epoch whose plan or
+pred IoU is still ~0), ``tb/`` (TensorBoard), ``samples/epoch_XXX.png`` (validation frames vs
+head outputs) and
+``summary.json``. Running the same command again with an existing ``checkpoint.pt``
+resumes it (the result equals an uninterrupted run); ``--epochs`` may be raised to extend.
+
+Model and loss: :mod:`training.vae.model`. The loop: :mod:`training.vae.train`. Data, split and loaders:
+:mod:`training.data`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from sumo_bev.cli import add_config_args, config_overrides
+from sumo_bev.config import ConfigError, merge, parse_sets
+
+from ..data import DatasetError
+from .bench import bench
+from .checkpoint import checkpoint_config, load_checkpoint
+from .config import PROFILES, VAEConfig, make_config
+from .train import train
+
+FLAGS = ("data", "heads", "fraction", "device", "epochs", "max_steps", "batch_size", "lr", "channels", "latent_dim",
+         "seed", "loader", "progress")
+"""The VAEConfig fields with a flag of their own (any field: ``--set FIELD=VALUE``)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m training.vae", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="Any VAEConfig field can be set with --set FIELD=VALUE (YAML value). A flag's [default] is "
+                                       "VAEConfig's (the paper profile); --profile cpu, the default of a new run, "
+                                       "changes some (training/vae/config.py PROFILES).")
+    p.add_argument("--out", help="run directory, e.g. runs/vae/NAME (resumed if it holds checkpoint.pt)")
+    p.add_argument("--profile", choices=sorted(PROFILES), default=None,
+                   help="cpu (reduced, default for new runs) or paper (ResNet-18 width 64, for a GPU)")
+    p.add_argument("--config", help="YAML file of VAEConfig fields (applied after the profile)")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override any config field")
+    p.add_argument("--resume", action="store_true", help="require and continue OUT/checkpoint.pt")
+    p.add_argument("--bench", action="store_true", help="print speed figures as JSON and exit")
+    p.add_argument("--bench-steps", type=int, default=60)
+    add_config_args(p, VAEConfig, FLAGS, title="settings (VAEConfig)")
+    return p
+
+
+def main(argv=None) -> int:
+    p = build_parser()
+    a = p.parse_args(argv)
+    try:
+        over = parse_sets(a.set)
+        flags = config_overrides(a, VAEConfig, FLAGS)
+        if isinstance(flags.get("heads"), str):  # one head: the flag's text is not a list
+            flags["heads"] = [flags["heads"]]
+        over.update(flags)
+        if a.bench:
+            cfg = make_config(a.profile, a.config, **{k: v for k, v in over.items() if k != "data"})
+            print(json.dumps(bench(a.data, steps=a.bench_steps, config=cfg), indent=1))
+            return 0
+        if not a.out:
+            p.error("--out is required")
+        ck_path = Path(a.out) / "checkpoint.pt"
+        if ck_path.is_file() and a.profile is None and a.config is None:
+            # resuming without restating the settings: start from the checkpoint's configuration
+            base = checkpoint_config(load_checkpoint(ck_path), ck_path)
+            cfg = merge(base, over)
+        else:
+            cfg = make_config(a.profile, a.config, **over)
+        summary = train(cfg, a.out, resume=True if a.resume else None)
+    except (ConfigError, DatasetError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
