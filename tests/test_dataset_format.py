@@ -17,7 +17,8 @@ from sumo_bev.dataset import DatasetConfig, build, build_shard, close_runners, i
 from sumo_bev.scenario import NETS_DIR
 from training.data import BEVDataset
 from training.synthetic import write_synthetic_dataset
-from training.vae import make_config, train
+from training.vae.config import make_config
+from training.vae.train import train
 
 pytestmark = pytest.mark.usefixtures("one_simulation")
 

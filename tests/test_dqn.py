@@ -15,11 +15,12 @@ import pytest
 import torch
 
 from sumo_bev.config import ConfigError, write_yaml
-from training.agents import DQNAgent
-from training.dqn import DQNConfig, Stage, train
+from training.agents.dqn import DQNAgent
 from training.latent_env import FrozenRepresentation, hazard
+from training.loop import Stage, TrainConfig, train
 from training.replay import ReplayBuffer
-from training.vae import write_untrained_checkpoint
+from training.train import make_config
+from training.vae.checkpoint import write_untrained_checkpoint
 
 ENV = {"sim": {"warmup_s": 2.0, "lateral_resolution": 0.0, "random_signal_offset": False}, "decision_s": 0.1}  # trainer mechanics at 10 Hz; the light stays green for the first 14 s
 
@@ -37,7 +38,7 @@ def _episodes(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def _tiny(encoders, **kw) -> DQNConfig:
+def _tiny(encoders, **kw) -> TrainConfig:
     base = dict(scenario="intersection5", method="ours", vae_dir=str(encoders), control="speed", total_steps=1500,
                 num_envs=1, learning_starts=200, buffer_size=5000, batch_size=32, lr=1e-3, train_every=1,
                 target_update=200, eps_fraction=0.4, curriculum=[Stage(0, 0)], episode_length_s=15.0, env=ENV,
@@ -45,7 +46,7 @@ def _tiny(encoders, **kw) -> DQNConfig:
                 progress=False, log_every=100, checkpoint_every=500, seed=0,
                 torch_threads=1)  # two OpenMP threads beside another busy process slow this run 30x
     base.update(kw)
-    return DQNConfig(**base)
+    return make_config(**base)  # the agent's settings (lr, target_update, eps_fraction) given flat
 
 
 def _greedy_return(policy_q: DQNAgent, rep: FrozenRepresentation, episodes: int, random_policy: bool) -> tuple[float, float]:
@@ -149,7 +150,7 @@ def test_killed_run_resumes_from_its_checkpoint(encoders, tmp_path):
     cfg = _tiny(encoders, total_steps=900, checkpoint_every=300, episode_length_s=6.0, learning_starts=100)
     cfg_file = tmp_path / "dqn.yaml"
     write_yaml(cfg, cfg_file)
-    p = subprocess.Popen([sys.executable, "-m", "training.dqn", "--config", str(cfg_file), "--out", str(out)],
+    p = subprocess.Popen([sys.executable, "-m", "training.train", "--config", str(cfg_file), "--out", str(out)],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.time() + 200
@@ -180,7 +181,7 @@ def test_bad_input(encoders, tmp_path):
     from sumo_bev.config import from_dict
 
     with pytest.raises(ConfigError, match="unknown method"):
-        from_dict(DQNConfig, {"method": "nope"})
+        from_dict(TrainConfig, {"method": "nope"})
     # an encoder trained with another channel spec
     ck = torch.load(encoders / "rec_plan_pred" / "vae.pt", weights_only=True)
     ck["channel_spec"] = {"channels": ["road", "route"]}
@@ -323,7 +324,6 @@ def test_export_keeps_two_vaes_with_the_same_heads_apart(tmp_path):
 
 def test_shipped_training_configs_load_and_check():
     from sumo_bev.config import EnvConfig, merge
-    from training.dqn import make_config
 
     root = Path(__file__).parents[1] / "training" / "configs"
     files = sorted(root.glob("*.yaml"))

@@ -37,8 +37,8 @@ def _rows(path):
 def tiny(tmp_path_factory):
     """A tiny VAE and a tiny DQN policy (speed control) trained on intersection5."""
     from sumo_bev import dataset as ds
-    from training.dqn import DQNConfig, Stage, train
-    from training.vae import main as vae_main
+    from training.loop import Stage, TrainConfig, train
+    from training.vae.__main__ import main as vae_main
 
     before = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -51,11 +51,11 @@ def tiny(tmp_path_factory):
                        "--channels", "8", "--batch-size", "8", "--no-progress", "--set", "threads=1"])
         assert rc == 0
         run = root / "rl" / "intersection5" / "ours" / "seed0"
-        train(DQNConfig(scenario="intersection5", method="ours", encoder=str(root / "vae" / "vae.pt"), control="speed",
-                        total_steps=200, num_envs=1, learning_starts=50, batch_size=16, buffer_size=1000,
-                        curriculum=[Stage(0, 0)], env={"sim": {"warmup_s": 3, "episode_length_s": 10}, "decision_s": 0.1},
-                        progress=False,
-                        device="cpu"), run)
+        train(TrainConfig(scenario="intersection5", method="ours", encoder=str(root / "vae" / "vae.pt"), control="speed",
+                          total_steps=200, num_envs=1, learning_starts=50, batch_size=16, buffer_size=1000,
+                          curriculum=[Stage(0, 0)], env={"sim": {"warmup_s": 3, "episode_length_s": 10}, "decision_s": 0.1},
+                          progress=False,
+                          device="cpu"), run)
     finally:
         torch.set_num_threads(before)
     return {"root": root, "vae": root / "vae" / "vae.pt", "policy": run / "policy.pt", "run": run}
@@ -100,15 +100,15 @@ def test_learned_policy_is_the_state_pipeline_plus_greedy_q(tiny):
 
 def test_behaviour_mode_acts_as_training_ended_epsilon_greedy_seeded_by_the_episode(tiny, tmp_path, capsys):
     from evaluation.policies import BEHAVIOUR_SEED
-    from training.agents import epsilon_greedy
+    from training.agents.base import epsilon_greedy
 
     greedy, pi = load_policy(tiny["policy"]), load_policy(tiny["policy"], act="behaviour")
     assert pi.label == "ours_behaviour" and pi.describe()["act"] == "behaviour" and greedy.describe()["act"] == "greedy"
     obs = np.random.default_rng(1).integers(0, 256, (64, 11, 64, 64), dtype=np.uint8)
     g = greedy.act(obs)
-    pi.meta["config"]["eps_end"] = 0.0  # no exploration left: the greedy actions
+    pi.meta["config"]["agent"]["eps_end"] = 0.0  # no exploration left: the greedy actions
     assert np.array_equal(pi.act(obs), g)
-    pi.meta["config"]["eps_end"] = 1.0  # all exploration: uniform actions, drawn from the episode's generator
+    pi.meta["config"]["agent"]["eps_end"] = 1.0  # all exploration: uniform actions, drawn from the episode's generator
     pi.reset(11)
     a = pi.act(obs)
     assert set(a.tolist()) == {0, 1, 2} and not np.array_equal(a, g)
@@ -306,7 +306,7 @@ def test_generalise_command_on_a_tiny_model(tiny, tmp_path):
 
 
 def _write_episodes(path: Path, rewards, steps):
-    from training.dqn import EPISODE_COLUMNS as COLS
+    from training.loop import EPISODE_COLUMNS as COLS
 
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
@@ -383,7 +383,7 @@ def test_bad_policies_are_refused_with_clear_errors(tiny, tmp_path, capsys):
         load_policy(policy_copy("enc.pt", encoder=str(tmp_path / "gone" / "vae.pt")))
     with pytest.raises(ValueError, match="trained with control 'speed'"):
         load_policy(tiny["policy"], control="full")
-    with pytest.raises(ValueError, match="not a policy written by training.dqn"):
+    with pytest.raises(ValueError, match="not a policy written by training.train"):
         load_policy(tiny["vae"])
     with pytest.raises(ValueError, match="unknown scripted policy"):
         load_policy("scripted:fly")

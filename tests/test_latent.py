@@ -6,7 +6,7 @@ import torch
 
 from training.latent import make_figures
 from training.synthetic import write_synthetic_dataset
-from training.vae import write_untrained_checkpoint
+from training.vae.checkpoint import write_untrained_checkpoint
 
 
 def test_latent_figures_cover_every_dimension_and_head(tmp_path):

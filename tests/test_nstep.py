@@ -4,8 +4,8 @@ import pytest
 import torch
 
 from sumo_bev.config import ConfigError
-from training.agents import DQNAgent
-from training.dqn import DQNConfig
+from training.agents.dqn import DQNAgent
+from training.loop import TrainConfig
 from training.replay import ReplayBuffer
 
 
@@ -82,8 +82,8 @@ def test_dqn_target_uses_the_row_discount():
 
 
 def test_config_refuses_n_step_on_a_pixel_replay():
-    DQNConfig(method="ours", n_step=3).validate()
+    TrainConfig(method="ours", n_step=3).validate()
     with pytest.raises(ConfigError, match="n_step"):
-        DQNConfig(method="dqn_cnn_e2e", n_step=3).validate()
+        TrainConfig(method="dqn_cnn_e2e", n_step=3).validate()
     with pytest.raises(ConfigError, match="n_step"):
-        DQNConfig(n_step=0).validate()
+        TrainConfig(n_step=0).validate()

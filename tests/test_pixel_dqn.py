@@ -6,24 +6,26 @@ import pytest
 import torch
 
 from sumo_bev.config import ConfigError, from_dict
-from training.agents import Agent, DQNAgent
-from training.dqn import DQNConfig, Stage, train
+from training.agents.base import Agent
+from training.agents.dqn import DQNAgent
+from training.agents.pixel_dqn import CNNConfig, PixelDQNAgent
+from training.loop import Stage, TrainConfig, train
 from training.methods import METHODS, get
-from training.pixel_dqn import CNNConfig, PixelDQNAgent
 from training.replay import PixelReplay, ReplayBuffer
+from training.train import make_config
 
 pytestmark = pytest.mark.usefixtures("one_simulation", "one_torch_thread")
 ENV = {"sim": {"warmup_s": 2.0, "lateral_resolution": 0.0, "random_signal_offset": False}, "decision_s": 0.1}
 SMALL_CNN = CNNConfig(channels=[16, 32, 32], features=64)
 
 
-def _pixel_cfg(**kw) -> DQNConfig:
+def _pixel_cfg(**kw) -> TrainConfig:
     base = dict(scenario="intersection5", method="dqn_cnn_e2e", control="speed", total_steps=1500, num_envs=1,
                 learning_starts=200, buffer_size=3000, batch_size=32, lr=1e-3, target_update=200, eps_fraction=0.4,
                 curriculum=[Stage(0, 0)], episode_length_s=15.0, env=ENV, reward_scale=0.1, cnn=SMALL_CNN,
                 progress=False, log_every=100, checkpoint_every=10**9, seed=0, device="cpu")
     base.update(kw)
-    return DQNConfig(**base)
+    return make_config(**base)  # the agent's settings (lr, target_update, eps_fraction, cnn) given flat
 
 
 # --------------------------------------------------------------------------------------
@@ -39,9 +41,10 @@ def test_every_registered_agent_fits_the_agent_protocol():
     cfg = _pixel_cfg()
     for m in METHODS.values():  # every registered agent, built as the trainer builds it
         shape = (21,) if m.representation.kind == "frozen_vae" else (11, 64, 64)
-        agent = m.agent.from_config(shape, 3, cfg, "cpu")
+        agent_cfg = m.parse_agent(cfg.agent if m.name == cfg.method else {})
+        agent = m.agent.from_config(shape, 3, agent_cfg, cfg.loop_settings(), "cpu")
         assert isinstance(agent, Agent) and agent.n_actions == 3, m.name
-        assert hasattr(m.agent, "greedy_network") and m.hparams is not None
+        assert hasattr(m.agent, "greedy_network") and m.agent_config is m.agent.config_class
         assert m.representation.kind in ("frozen_vae", "pixels") and m.summary
     assert {"ours", "dqn_cnn_e2e", "sac_ae", "curl"} <= set(METHODS)
     assert get("dqn_cnn_e2e").replay is PixelReplay and get("ours").replay is ReplayBuffer
@@ -165,7 +168,7 @@ def test_replay_memory_is_bounded_by_config(tmp_path):
         train(_pixel_cfg(buffer_size=1_000_000), tmp_path / "a")
     assert not (tmp_path / "a" / "checkpoint.pt").exists()
     with pytest.raises(ConfigError, match="replay_memory_gb"):
-        from_dict(DQNConfig, {"method": "dqn_cnn_e2e", "replay_memory_gb": 0})
+        from_dict(TrainConfig, {"method": "dqn_cnn_e2e", "replay_memory_gb": 0})
 
 
 # --------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""sac_ae and curl (training/sac.py): discrete SAC on pixels with an auto-encoder / contrastive loss (real SUMO + torch)."""
+"""sac_ae and curl (training/agents/sac.py, sac_ae.py, curl.py): discrete SAC on pixels with an auto-encoder / contrastive loss (real SUMO + torch)."""
 from __future__ import annotations
 
 import io
@@ -9,18 +9,21 @@ import pytest
 import torch
 from torch import nn
 
-from sumo_bev.config import ConfigError, from_dict
-from training.agents import Agent
-from training.dqn import DQNConfig, Stage, train
+from sumo_bev.config import ConfigError, from_dict, to_dict
+from training.agents.base import Agent
+from training.agents.curl import CURLAgent, CURLAgentConfig, CURLConfig, crop_at, random_crop
+from training.agents.pixel_dqn import CNNConfig
+from training.agents.sac import SACConfig, SACEncoder, soft_update
+from training.agents.sac_ae import SACAEAgent, SACAEAgentConfig, SACDecoder
+from training.loop import Stage, TrainConfig, train
 from training.methods import METHODS, get
-from training.pixel_dqn import CNNConfig
 from training.replay import PixelReplay
-from training.sac import (CURLAgent, CURLConfig, SACAEAgent, SACConfig, SACDecoder, SACEncoder, crop_at,
-                          random_crop, soft_update)
+from training.train import make_config
 
 pytestmark = pytest.mark.usefixtures("one_simulation", "one_torch_thread")
 ENV = {"sim": {"warmup_s": 2.0, "lateral_resolution": 0.0, "random_signal_offset": False}, "decision_s": 0.1}
-SMALL = SACConfig(cnn=CNNConfig(channels=[16, 32, 32], features=32), hidden=[64, 64])
+SMALL = {m: c(cnn=CNNConfig(channels=[16, 32, 32], features=32), hidden=[64, 64])
+         for m, c in (("sac_ae", SACAEAgentConfig), ("curl", CURLAgentConfig))}
 AGENTS = {"sac_ae": SACAEAgent, "curl": CURLAgent}
 OBS = (11, 64, 64)
 
@@ -49,7 +52,7 @@ def _bandit_replay(seed: int = 0, pay: float = 1.0) -> PixelReplay:
 
 
 def _agent(method: str, n_actions: int = 3, **kw):
-    return AGENTS[method](OBS, n_actions, SMALL, gamma=kw.pop("gamma", 0.0), batch_size=kw.pop("batch_size", 16), **kw)
+    return AGENTS[method](OBS, n_actions, SMALL[method], gamma=kw.pop("gamma", 0.0), batch_size=kw.pop("batch_size", 16), **kw)
 
 
 def _saved(state: dict) -> dict:
@@ -71,25 +74,34 @@ def _params(agent) -> list[torch.Tensor]:
 
 
 def test_registered_sac_methods_fit_the_protocol_and_load_from_config():
-    cfg = DQNConfig(method="curl", sac=SMALL)
     for name, cls in AGENTS.items():
+        cfg = TrainConfig(method=name, agent=to_dict(SMALL[name]))
         m = get(name)
-        assert m.agent is cls and m.replay is PixelReplay and m.representation.kind == "pixels" and m.hparams is SACConfig
-        agent = m.agent.from_config(OBS, 9, cfg, "cpu")
+        assert m.agent is cls and m.replay is PixelReplay and m.representation.kind == "pixels"
+        assert m.agent_config is cls.config_class and issubclass(m.agent_config, SACConfig)
+        agent = m.agent.from_config(OBS, 9, m.parse_agent(cfg.agent), cfg.loop_settings(), "cpu")
         assert isinstance(agent, Agent) and agent.n_actions == 9 and agent.batch_size == cfg.batch_size
         assert math.isclose(agent.target_entropy, 0.5 * math.log(9))
-    assert CURLAgent(OBS, 3, SMALL).input_shape == (11, 56, 56) and SACAEAgent(OBS, 3, SMALL).input_shape == OBS
-    # the YAML form reaches every variant's section; bad values are refused with the field's path
-    cfg = from_dict(DQNConfig, {"method": "sac_ae", "sac": {"target_entropy_ratio": 0.3, "ae": {"latent_lambda": 1e-5},
-                                                            "curl": {"crop": 60}}})
-    assert cfg.sac.target_entropy_ratio == 0.3 and cfg.sac.ae.latent_lambda == 1e-5 and cfg.sac.curl.crop == 60
-    assert cfg.sac.ae.decoder_weight_lambda == 1e-7 and cfg.cnn == CNNConfig()  # defaults kept, DQN's CNN untouched
+    assert CURLAgent(OBS, 3, SMALL["curl"]).input_shape == (11, 56, 56) and SACAEAgent(OBS, 3, SMALL["sac_ae"]).input_shape == OBS
+    # the YAML form reaches every variant's section (the old flat ``sac:`` form too); bad values are refused with
+    # the field's path
+    old = {"sac": {"target_entropy_ratio": 0.3, "ae": {"latent_lambda": 1e-5}, "curl": {"crop": 60}}}
+    ae = make_config(method="sac_ae", **old).agent
+    assert ae["target_entropy_ratio"] == 0.3 and ae["ae"]["latent_lambda"] == 1e-5 and "curl" not in ae
+    assert ae["ae"]["decoder_weight_lambda"] == 1e-7 and ae["cnn"] == to_dict(CNNConfig(features=50))  # defaults kept
+    assert make_config(method="curl", **old).agent["curl"]["crop"] == 60
+    new = from_dict(TrainConfig, {"method": "sac_ae", "agent": {"target_entropy_ratio": 0.3, "ae": {"latent_lambda": 1e-5}}})
+    assert new.agent == ae
     with pytest.raises(ConfigError, match="target_entropy_ratio"):
-        from_dict(DQNConfig, {"method": "curl", "sac": {"target_entropy_ratio": 1.5}})
-    with pytest.raises(ConfigError, match="sac.curl.crop"):
-        from_dict(DQNConfig, {"method": "curl", "sac": {"curl": {"crop": 4}}})
+        from_dict(TrainConfig, {"method": "curl", "agent": {"target_entropy_ratio": 1.5}})
+    with pytest.raises(ConfigError, match="agent.curl.crop"):
+        from_dict(TrainConfig, {"method": "curl", "agent": {"curl": {"crop": 4}}})
+    with pytest.raises(ConfigError, match="agent.curl.crop"):
+        make_config(method="curl", sac={"curl": {"crop": 4}})
+    with pytest.raises(ConfigError, match="agent.ae"):  # the other variant's section is not this agent's
+        from_dict(TrainConfig, {"method": "curl", "agent": {"ae": {"bits": 4}}})
     with pytest.raises(ValueError, match="crop 72 is larger"):
-        CURLAgent(OBS, 3, SACConfig(curl=CURLConfig(crop=72)))
+        CURLAgent(OBS, 3, CURLAgentConfig(curl=CURLConfig(crop=72)))
 
 
 @pytest.mark.parametrize("method", list(AGENTS))
@@ -242,10 +254,10 @@ def test_alpha_is_in_the_env_reward_units_so_scaled_rewards_still_steer_the_poli
 def test_sac_methods_train_through_the_loop_resume_and_evaluation_loads_them(method, tmp_path):
     from evaluation.policies import BEHAVIOUR_SEED, LearnedPolicy, load_policy
 
-    cfg = DQNConfig(scenario="intersection5", method=method, control="speed", total_steps=300, num_envs=1,
-                    learning_starts=100, buffer_size=1000, batch_size=16, curriculum=[Stage(0, 0)],
-                    episode_length_s=10.0, env=ENV, reward_scale=0.1, sac=SMALL, progress=False, log_every=50,
-                    checkpoint_every=150, save_replay=True, seed=0, device="cpu")
+    cfg = TrainConfig(scenario="intersection5", method=method, control="speed", total_steps=300, num_envs=1,
+                      learning_starts=100, buffer_size=1000, batch_size=16, curriculum=[Stage(0, 0)],
+                      episode_length_s=10.0, env=ENV, reward_scale=0.1, agent=to_dict(SMALL[method]), progress=False,
+                      log_every=50, checkpoint_every=150, save_replay=True, seed=0, device="cpu")
     out = tmp_path / "run"
     part = train(cfg, out, _stop_at_step=150)
     assert part["steps"] < 300 and not (out / "policy.pt").exists() and part["gradient_steps"] >= 40
@@ -253,7 +265,7 @@ def test_sac_methods_train_through_the_loop_resume_and_evaluation_loads_them(met
     assert summary["steps"] >= 300 and summary["gradient_steps"] >= 190 and summary["updates"] == summary["gradient_steps"]
     ck = torch.load(out / "checkpoint.pt", weights_only=True)
     assert ck["method"] == method and "log_alpha" in ck["agent"] and ck["agent"]["aux"]
-    agent = AGENTS[method](OBS, 3, SMALL)
+    agent = AGENTS[method](OBS, 3, SMALL[method])
     agent.load_state_dict(ck["agent"])
     obs = _frames(6, 3)
     for path in (out / "policy.pt", out / "checkpoint.pt"):

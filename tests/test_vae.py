@@ -15,9 +15,13 @@ import torch
 from sumo_bev import channels as ch
 from sumo_bev.config import ConfigError
 from training.data import (BEVDataset, DatasetError, MemoryLoader, StreamLoader, keys_for_heads, split_episodes)
-from training.models import ALLOWED_HEADS, MultiHeadVAE, for_inference, vae_loss
+from training.vae.model import ALLOWED_HEADS, MultiHeadVAE, for_inference, vae_loss
 from training.synthetic import write_synthetic_dataset
-from training.vae import bench, encode, load_encoder, main, make_config, train
+from training.vae.__main__ import main
+from training.vae.bench import bench
+from training.vae.checkpoint import encode, load_encoder
+from training.vae.config import make_config
+from training.vae.train import train
 
 TINY = dict(channels=4, latent_dim=4, batch_size=16, lr=3e-3, val_fraction=0.2, device="cpu", progress=False,
             sample_frames=2, val_max_frames=32, log_every=2, amp="fp32", channels_last="off", threads=1)
@@ -163,14 +167,14 @@ def test_broadcast_decoder_reads_position_from_its_grid(size):
 
 
 def test_broadcast_checkpoint_round_trip(tmp_path):
-    from training.vae import load_vae, write_untrained_checkpoint
+    from training.vae.checkpoint import load_vae, write_untrained_checkpoint
     path = write_untrained_checkpoint(tmp_path / "vae.pt", channels=4, latent_dim=3, decoder="broadcast")
     model, cfg, _ = load_vae(path)
     assert cfg.decoder == "broadcast" and type(model.decoders["rec"]).__name__ == "BroadcastDecoder"
 
 
 def test_checkpoint_from_before_pool_and_decoder_start_loads_as_the_mirror(tmp_path):
-    from training.vae import load_vae, write_untrained_checkpoint
+    from training.vae.checkpoint import load_vae, write_untrained_checkpoint
     path = write_untrained_checkpoint(tmp_path / "vae.pt", channels=4, latent_dim=3)
     ck = torch.load(path, weights_only=True)
     del ck["config"]["pool"], ck["config"]["decoder_start"]

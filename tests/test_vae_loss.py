@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from sumo_bev.config import ConfigError
-from training.models import vae_loss
+from training.vae.model import vae_loss
 from training.synthetic import write_synthetic_dataset
-from training.vae import LOSS_PRESETS, _pos_weights, _weights, make_config, stored_config, train
+from training.vae.config import LOSS_PRESETS, make_config, stored_config
+from training.vae.train import _pos_weights, _weights, train
 
 
 def fixed_batch():
@@ -106,7 +107,7 @@ def test_default_loss_learns_a_sparse_plan_mask_within_a_few_hundred_frames(tmp_
 
 def test_signal_weight_weighs_the_lit_signal_pixels_of_the_colour_reconstruction():
     from sumo_bev import channels
-    from training.vae import _rec_pixel_weight
+    from training.vae.train import _rec_pixel_weight
 
     out, tg = fixed_batch()
     cfg = make_config("cpu")

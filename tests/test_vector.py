@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from training.dqn import DQNConfig, Stage, train
-from training.vae import write_untrained_checkpoint
+from training.loop import Stage, TrainConfig, train
+from training.vae.checkpoint import write_untrained_checkpoint
 from training.vector import GuardedVectorEnv, WorkerDied, make_vector_env
 
 KW = dict(scenario="intersection4", vehicles=0, control="speed", sim={"warmup_s": 0.5})
@@ -66,10 +66,10 @@ def test_close_returns_after_a_worker_died_mid_step():
 def test_trainer_saves_a_checkpoint_when_a_worker_dies(tmp_path):
     vae = tmp_path / "vae"
     write_untrained_checkpoint(vae / "rec_plan_pred" / "vae.pt", heads=("rec", "plan", "pred"), profile="cpu", channels=8)
-    cfg = DQNConfig(scenario="intersection4", method="ours", vae_dir=str(vae), control="speed", total_steps=10**6,
-                    num_envs=2, learning_starts=50, buffer_size=2000, batch_size=16, curriculum=[Stage(0, 0)],
-                    episode_length_s=5.0, env={"sim": {"warmup_s": 0.5}}, progress=False, log_every=20,
-                    checkpoint_every=10**5, seed=0)
+    cfg = TrainConfig(scenario="intersection4", method="ours", vae_dir=str(vae), control="speed", total_steps=10**6,
+                      num_envs=2, learning_starts=50, buffer_size=2000, batch_size=16, curriculum=[Stage(0, 0)],
+                      episode_length_s=5.0, env={"sim": {"warmup_s": 0.5}}, progress=False, log_every=20,
+                      checkpoint_every=10**5, seed=0)
     out = tmp_path / "run"
 
     def kill_when_logging(envs):

@@ -30,7 +30,7 @@ def bench(data_dir=None, steps: int = 60, profile: str = "cpu", block: int = 10,
     (blocks of the two are interleaved, so machine load hits both alike); loader_over_compute:
     median of the per-pair ratios; encoder_ms_b1 / _b16: frozen encoder forward (eval, no grad,
     fp32 input from uint8) at batch 1 and 16; inference_encoder_ms_*: the same encoder as
-    :func:`training.models.for_inference` makes it (what the DQN's frozen representation runs),
+    :func:`training.vae.model.for_inference` makes it (what the DQN's frozen representation runs),
     timed interleaved with it; eager_over_inference_*: median of the per-pair ratios. ``data_dir`` None: a temporary synthetic dataset.
     """
     cfg = config or make_config(profile, device=device, progress=False)
