@@ -14,7 +14,8 @@ from training.agents.dqn import DQNAgentConfig
 from training.agents.pixel_dqn import CNNConfig, PixelDQNAgentConfig
 from training.agents.sac_ae import SACAEAgentConfig
 from training.loop import TrainConfig, changed_settings
-from training.methods import LEGACY_AGENT_KEYS, METHODS, get, names, upgrade_config
+from training.methods import (LEGACY_AGENT_KEYS, METHODS, PAPER_HEAD_ABLATION, PAPER_TABLE_METHODS, get, names,
+                              upgrade_config)
 from training.policy_file import read_policy_file
 from training.train import build_parser, main, make_config
 
@@ -155,6 +156,8 @@ def test_registry_lists_methods_by_representation_in_table_order():
     assert set(names("frozen_vae")) | set(names("pixels")) == set(METHODS)
     with pytest.raises(ValueError, match="representation kind"):
         names("voxels")
+    assert set(PAPER_TABLE_METHODS) | set(PAPER_HEAD_ABLATION) <= set(METHODS)
+    assert PAPER_TABLE_METHODS[:3] == tuple(names("pixels")) and PAPER_HEAD_ABLATION[-1] == "ours"
 
 
 def test_trainer_flags_are_the_config_fields_and_keep_their_old_names(tmp_path, capsys):

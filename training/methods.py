@@ -11,6 +11,7 @@ Asking the registry instead of typing names:
 
 * :data:`METHODS` / :func:`names`: every method in table order (the paper's agent, its ablations, the
   baselines); ``names(kind="pixels")`` or ``names(kind="frozen_vae")``: those of one representation kind.
+* :data:`PAPER_TABLE_METHODS`, :data:`PAPER_HEAD_ABLATION`: the paper's sets of methods, in its order.
 * :func:`get`: one method by name; :func:`vae_heads`: the VAE head sets some methods need.
 * :func:`upgrade_config`: a trainer config written before the ``agent:`` section existed (agent settings
   flat beside the loop's) in the current form: the one migration of old configs, used wherever a trainer
@@ -92,6 +93,11 @@ METHODS: dict[str, Method] = {m.name: m for m in (
 
 DEFAULT_METHOD = "ours"
 """The method of a trainer config that names none (the paper's agent)."""
+
+PAPER_TABLE_METHODS = ("dqn_cnn_e2e", "sac_ae", "curl", "dqn_rec", "ours")
+"""The methods of the paper's Tables I-IV and of its state-of-the-art curves (Fig. 6), in the paper's row order."""
+PAPER_HEAD_ABLATION = ("dqn_rec", "dqn_rec_plan", "dqn_rec_pred", "dqn_rec_plan_pred", "ours")
+"""The methods of the paper's head ablation (Fig. 5), in its order."""
 
 KINDS = ("frozen_vae", "pixels")
 """The representation kinds (``Method.representation.kind``)."""
