@@ -20,7 +20,7 @@ is shared by actor and critic; the critic's loss trains it, the actor sees its f
 detached; targets (critic heads τ = 0.01, encoder τ = 0.05) are Polyak-averaged every
 ``target_update_freq`` (2) gradient steps, actor and α are updated every
 ``actor_update_freq`` (2); Adam 1e-3 (α: 1e-4, β₁ 0.5), α₀ = 0.1. Differences, for a CPU and
-this env: the conv layers are pixel_dqn's Nature-DQN-shaped ones (``sac.cnn``: 8×8/4, 4×4/2,
+this env: the conv layers are pixel_dqn's Nature-DQN-shaped ones (``agent.cnn``: 8×8/4, 4×4/2,
 3×3/1, not four 3×3 layers of 32 filters), MLP heads 256-256 (SAC-AE: 1024), one frame (no
 frame stack: the BEV's channels already carry the route and the predicted motion), the whole
 encoder (not only its conv layers) shared by actor and critic, and CURL's encoder stepped once
