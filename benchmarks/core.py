@@ -177,6 +177,8 @@ def parse_args(argv=None, prog: str = "python -m benchmarks", description: str =
     p.add_argument("--policy", choices=("scripted", "constant"), default="scripted",
                    help="env actions: the rule driver (sumo_bev.drivers), or the constant (0, 0) action")
     p.add_argument("--only", choices=sorted(SECTIONS), default=None, help="run only this section")
+    p.add_argument("--data", default=None, metavar="DIR",
+                   help="BEV dataset of the vae section (default: a small synthetic one, written to a temporary folder)")
     a = p.parse_args(argv)
     if a.steps < 1:
         p.error("--steps must be >= 1")

@@ -3,7 +3,7 @@
     python -m evaluation.curves --runs runs/rl/intersection5 --out runs/eval/curves.png
     python -m evaluation.curves --runs runs/rl --out runs/eval/curves.png --metric success
 
-Finds ``<scenario>/<method>/seed<k>/episodes.csv`` (written by training.dqn) anywhere under
+Finds ``<scenario>/<method>/seed<k>/episodes.csv`` (written by training.train) anywhere under
 ``--runs`` (a scenario directory, a directory of scenarios, or one method's directory).
 Each run's episodes are binned by the agent step at which they ended on a grid common to
 the scenario (``--bins`` equal bins from 0 to the longest run); a run's empty bins inside
@@ -36,7 +36,7 @@ CSV_COLUMNS = ["scenario", "method", "metric", "step", "step_lo", "step_hi", "me
 
 
 def find_runs(root) -> dict:
-    """{scenario: {method: {seed_dir_name: Path(episodes.csv)}}} under `root` (training.dqn layout)."""
+    """{scenario: {method: {seed_dir_name: Path(episodes.csv)}}} under `root` (training.train layout)."""
     root = Path(root)
     if not root.exists():
         raise FileNotFoundError(f"--runs: {root} does not exist")
@@ -52,7 +52,7 @@ def find_runs(root) -> dict:
         out.setdefault(scenario, {}).setdefault(method, {})[seed] = f
     if not out:
         raise FileNotFoundError(f"no training episodes.csv (with step and reward columns) under {root}: expected "
-                                f"<scenario>/<method>/seed<k>/episodes.csv as written by training.dqn")
+                                f"<scenario>/<method>/seed<k>/episodes.csv as written by training.train")
     return out
 
 

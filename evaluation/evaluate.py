@@ -53,7 +53,7 @@ from .protocol import EVAL_SEED_BASE, REFERENCES, RUN_STRIDE, add_protocol_args
 def build_parser(prog: str, description: str, default_scenario: str) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", action="append", default=[],
-                    help="policy.pt of training.dqn (or its checkpoint.pt), a scripted baseline (always_brake, "
+                    help="policy.pt of training.train (or its checkpoint.pt), a scripted baseline (always_brake, "
                          "always_accelerate, always_coast, random) or a reference driver (rule, autopilot); repeat for more")
     ap.add_argument("--references", default=",".join(REFERENCES),
                     help=f"reference rows added to the tables (default {','.join(REFERENCES)}; 'none' for none)")

@@ -1,11 +1,11 @@
 """Choose a trained agent's policy among its checkpoint snapshots, on validation seeds.
 
-    python -m training.dqn ... --out runs/rl/intersection5/ours/seed0 --keep-snapshots 5
+    python -m training.train ... --out runs/rl/intersection5/ours/seed0 --keep-snapshots 5
     python -m evaluation.select --run runs/rl/intersection5/ours/seed0
 
 A greedy policy can differ from the agent that earned its training returns: the last updates may
 flip near-tied Q-values (or a SAC actor's argmax) into a policy that stands still. With
-``DQNConfig.keep_snapshots = N`` the trainer keeps the greedy network of its last N checkpoints
+``TrainConfig.keep_snapshots = N`` the trainer keeps the greedy network of its last N checkpoints
 (``snapshots/step_NNNNNNNNN.pt``, policy.pt's format); this command evaluates each of them and
 ``policy.pt`` greedily with the tables' protocol on *validation* seeds, picks the one with the
 highest success % (mean over the vehicle counts; ties: fewer crashes, then the later step) and
@@ -38,7 +38,7 @@ VALIDATION_SEED_BASE = EVAL_SEED_BASE + 2**29
 def candidates(run: Path) -> list[tuple[str, Path, int | None]]:
     """(label, file, training step) of every snapshot, oldest first, then policy.pt unless a snapshot holds the same
     step. FileNotFoundError when the run has neither."""
-    from evaluation.policies import read_policy_file
+    from training.policy_file import read_policy_file
 
     out = []
     for p in sorted((run / "snapshots").glob("step_*.pt")):
@@ -65,7 +65,7 @@ def select(run, scenario: str | None = None, aggressive: float | None = None, ve
            episodes: int = 30, seed_base: int = VALIDATION_SEED_BASE, **kw) -> dict:
     """Evaluate the candidates of ``run`` (see module docstring) and choose one; returns selection.json's content.
     ``kw`` goes to :func:`evaluation.episodes.evaluate` (env, device, workers, progress, ...)."""
-    from evaluation.policies import read_policy_file
+    from training.policy_file import read_policy_file
 
     run = Path(run)
     cands = candidates(run)

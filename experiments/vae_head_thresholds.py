@@ -7,8 +7,8 @@ import argparse
 import torch
 
 from training.data import BEVDataset, split_episodes, keys_for_heads
-from training.vae import evenly_spaced, to_tensors
-from training.vae import load_vae
+from training.data import evenly_spaced, to_tensors
+from training.vae.checkpoint import load_vae
 
 
 def main(argv=None):

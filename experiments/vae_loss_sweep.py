@@ -10,7 +10,8 @@ import json
 import os
 import time
 
-from training.vae import make_config, train
+from training.vae.config import make_config
+from training.vae.train import train
 
 
 def main(argv=None):

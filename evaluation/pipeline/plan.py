@@ -42,13 +42,13 @@ class Unit:
 
 def learns_from_pixels(method: str) -> bool:
     """Whether the registry's ``method`` learns its own encoder from the BEV (no frozen VAE): the costly agents."""
-    from training.methods import get
+    from training.methods import names
 
-    return get(method).representation.kind == "pixels"
+    return method in names("pixels")
 
 
 def _vae_name(heads, fraction_name: str = "") -> str:
-    from training.methods import heads_name
+    from training.representations import heads_name
 
     return heads_name(heads) + (f"_{fraction_name}" if fraction_name else "")
 
@@ -81,7 +81,7 @@ def dataset_size_methods(profile: Profile) -> list[str]:
 def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
     """Every unit of `profile` in the order they are started when ready (tables' agents first)."""
     from training.methods import vae_heads
-    from training.models import HEADS
+    from training.vae.model import HEADS
 
     profile.validate()  # a profile made in code has not been through load_profile
     root = Path(root)
@@ -245,7 +245,7 @@ def is_done(unit: Unit, binaries: bool = True) -> bool:
 
 
 def _label_of(policy: str) -> str:
-    """The table label a policy path gets without --label: its method (training.dqn layout: <method>/seed<k>)."""
+    """The table label a policy path gets without --label: its method (training.train layout: <method>/seed<k>)."""
     p = Path(policy)
     return p.parent.parent.name if p.suffix == ".pt" else str(policy)
 

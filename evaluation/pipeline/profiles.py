@@ -70,15 +70,15 @@ class Profile:
     references: list[str] = field(default_factory=lambda: ["rule", "autopilot", "always_brake"])
     """Reference rows of every table (privileged drivers = ceiling, always_brake = floor)."""
     rl_config: str = ""
-    """DQNConfig YAML the agents start from (before the fields the profile sets)."""
+    """Trainer config YAML (training.loop.TrainConfig) the agents start from (before the fields the profile sets)."""
     method_overrides: dict = field(default_factory=dict)
-    """DQNConfig fields per method on top of ``rl_config`` (e.g. the pixel methods' ``train_every``)."""
+    """TrainConfig fields per method on top of ``rl_config`` (e.g. the pixel methods' ``train_every``)."""
     dataset: dict = field(default_factory=dict)
     """DatasetConfig fields on top of its defaults (besides ``frames``)."""
     vae_overrides: dict = field(default_factory=dict)
     """VAEConfig fields on top of ``vae_profile``."""
     rl_overrides: dict = field(default_factory=dict)
-    """DQNConfig fields for every agent, on top of ``rl_config`` (``method_overrides`` go on top of these)."""
+    """TrainConfig fields for every agent, on top of ``rl_config`` (``method_overrides`` go on top of these)."""
     eval_env: dict = field(default_factory=dict)
     """EnvConfig overrides of every evaluation (on top of what the policies were trained with)."""
     latent_figures: bool = True
