@@ -205,7 +205,7 @@ def checker(where: str):
 
 @dataclass
 class BEVConfig:
-    """Bird's-eye-view raster, ego-centred and heading up (README: *Observation: the 11 BEV channels*)."""
+    """Bird's-eye-view raster, ego-centred and heading up (docs/observation.md)."""
 
     height: int = 64
     """Rows (pixels)."""
@@ -296,7 +296,7 @@ class RewardConfig:
     Every term is reported in ``info['reward_terms']``. The defaults keep the paper's time
     term (-1 per second), put the other rate terms at a tenth of the paper's (speed term: 1 per
     metre instead of 10) and set the event penalties so that waiting for green beats running
-    the red and a crash never pays for the time it saves (the arithmetic is in the README).
+    the red and a crash never pays for the time it saves (the arithmetic is in docs/reward.md).
     ``preset: paper`` gives the paper's per-step weights exactly (at the paper's 0.1 s step).
     """
 

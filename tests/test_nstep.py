@@ -1,4 +1,4 @@
-"""n-step returns in the state replay (training/replay.py) and the DQN target (training/agents.py)."""
+"""n-step returns in the state replay (training/replay.py) and the DQN target (training/agents/dqn.py)."""
 import numpy as np
 import pytest
 import torch

@@ -26,7 +26,7 @@ class Profile:
     frames: int
     """Dataset frames (paper: ~200k)."""
     vae_profile: str
-    """'cpu' or 'paper' (training/vae.py PROFILES)."""
+    """'cpu' or 'paper' (training/vae/config.py PROFILES)."""
     vae_max_steps: int
     """Cap on VAE optimisation steps (0 = the profile's epochs)."""
     table_methods: list[str]

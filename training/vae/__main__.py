@@ -9,17 +9,7 @@ of its flag). Precedence: dataclass defaults (= the paper profile) < ``--profile
 ``--config`` YAML < ``--set FIELD=VALUE`` < the flags. The resolved configuration is written to
 ``OUT/config.yaml``.
 
-A run writes into ``OUT``: ``checkpoint.pt`` (latest; resumable), ``vae.pt`` (final weights),
-``config.yaml``, ``run.yaml`` (resolved device/precision/loader/split), ``train.csv`` (loss
-terms every ``log_every`` steps), ``val.csv`` (per-head validation loss per epoch),
-``val_curves.png`` (those per-head curves; a warning is printed after an epoch whose plan or
-pred IoU is still ~0), ``tb/`` (TensorBoard), ``samples/epoch_XXX.png`` (validation frames vs
-head outputs) and
-``summary.json``. Running the same command again with an existing ``checkpoint.pt``
-resumes it (the result equals an uninterrupted run); ``--epochs`` may be raised to extend.
-
-Model and loss: :mod:`training.vae.model`. The loop: :mod:`training.vae.train`. Data, split and loaders:
-:mod:`training.data`.
+What a run writes into ``OUT`` and how it resumes: :mod:`training.vae.train`.
 """
 from __future__ import annotations
 

@@ -23,7 +23,7 @@ LOSS_PRESETS: dict[str, dict] = {
     # are path; measured: IoU 0 for all 8 epochs of the CPU profile in 3 seeds). Here the KL weight
     # is 10 instead of 50 (a wider bottleneck) and the positive mask pixels weigh 4x (plan) and 2x
     # (pred) for the first 2 steps only, decaying to the plain NLL: the setting the 3-seed
-    # measurements ran with (training/README.md, docs/results/vae/).
+    # measurements ran with (docs/vae.md, docs/results/vae-heads.md).
     "balanced": {"w_rec": 1.0, "w_plan": 1.0, "w_pred": 50.0, "w_kl": 10.0, "plan_pos_weight": 4.0,
                  "pred_pos_weight": 2.0, "pos_weight_decay_steps": 2},
 }
