@@ -184,29 +184,19 @@ def _run_local(cfg_dict, out, workers, todo, enough, on_done):
 
 
 def _run_ray(cfg_dict, out, workers, todo, enough, on_done, address):
-    try:
-        import ray
-    except ImportError:
-        raise DatasetError("executor 'ray' needs Ray: pip install 'sumo-bev[ray]'") from None
-    started = False
-    if not ray.is_initialized():
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=workers, log_to_driver=False, include_dashboard=False)
-        started = True
-    try:
-        remote = ray.remote(num_cpus=1)(_shard_fn())
-        running = []
-        while True:
-            while len(running) < workers and not enough(len(running)):
-                running.append(remote.remote(cfg_dict, next(todo), str(out.resolve())))
-            if not running:
-                break
-            ready, running = ray.wait(running, num_returns=1)
-            for r in ready:
-                on_done(ray.get(r))
-    finally:
-        if started:
-            ray.shutdown()
+    from ..distributed import ExecutorError, ray_session
 
+    try:
+        with ray_session(address, num_cpus=workers) as ray:
+            remote = ray.remote(num_cpus=1)(_shard_fn())
+            running = []
+            while True:
+                while len(running) < workers and not enough(len(running)):
+                    running.append(remote.remote(cfg_dict, next(todo), str(out.resolve())))
+                if not running:
+                    break
+                ready, running = ray.wait(running, num_returns=1)
+                for r in ready:
+                    on_done(ray.get(r))
+    except ExecutorError as e:
+        raise DatasetError(str(e)) from None
