@@ -16,7 +16,7 @@ CONTROL  ?= speed
 SEED     ?= 0
 STEPS    ?=
 RL_CONFIG ?= training/configs/cpu_speed.yaml
-VAE_DIR  ?= runs/vae
+VAE_DIR  ?=
 DEVICE   ?= auto
 AGGRESSIVE ?= $(if $(filter intersection5 intersection4,$(SCENARIO)),0.5,0.2)
 EPISODES ?= 100
@@ -40,7 +40,7 @@ help:
 	@echo "make nets    - build (netconvert) and check the shipped scenarios"
 	@echo "make dataset [FRAMES=20000 WORKERS=2 EXECUTOR=local|ray]  - BEV dataset under $(DATA)"
 	@echo "make train-vae [HEADS=rec,plan,pred PROFILE=cpu|paper]    - multi-head VAE under runs/vae/<heads>"
-	@echo "make train-rl SCENARIO=intersection5 [METHOD=ours CONTROL=speed|full SEED=0 STEPS=45000 VAE_DIR=runs/vae RL_CONFIG=...]"
+	@echo "make train-rl SCENARIO=intersection5 [METHOD=ours CONTROL=speed|full SEED=0 STEPS=45000 VAE_DIR=runs/vae RL_CONFIG=...]; no VAE under runs/vae: the shipped models/vae"
 	@echo "make evaluate SCENARIO=... METHOD=... [RUNS=3 EPISODES=100]  - paper tables under runs/eval/ (runs/rl agents, else models/)"
 	@echo "make generalise [METHOD=...]  - intersection5 agents on intersection4 (paper Table IV)"
 	@echo "make curves   - learning curves of every run under runs/rl"
@@ -85,7 +85,7 @@ train-vae: $(STAMP)
 
 train-rl: $(STAMP)
 	$(PY) -m training.train --config $(RL_CONFIG) --scenario $(SCENARIO) --method $(METHOD) --control $(CONTROL) \
-	    --seed $(SEED) $(if $(STEPS),--steps $(STEPS)) --device $(DEVICE) --aggressive $(AGGRESSIVE) --vae-dir $(VAE_DIR) \
+	    --seed $(SEED) $(if $(STEPS),--steps $(STEPS)) --device $(DEVICE) --aggressive $(AGGRESSIVE) $(if $(VAE_DIR),--vae-dir $(VAE_DIR)) \
 	    --out runs/rl/$(SCENARIO)/$(METHOD)/seed$(SEED)
 
 evaluate: $(STAMP)

@@ -170,3 +170,18 @@ def test_trainer_flags_are_the_config_fields_and_keep_their_old_names(tmp_path, 
     assert "total_steps" in capsys.readouterr().err
     assert main(["--out", str(tmp_path / "o"), "--set", "agent.lr=-1"]) == 2
     assert "agent.lr" in capsys.readouterr().err
+
+
+def test_a_fresh_checkout_trains_on_the_shipped_vae_and_says_so(tmp_path, monkeypatch, capsys):
+    from training.train import SHIPPED_VAE_DIR, with_shipped_vae
+
+    monkeypatch.chdir(tmp_path)  # no runs/vae here
+    cfg = with_shipped_vae(make_config(method="ours"))
+    assert cfg.encoder == str(SHIPPED_VAE_DIR / "rec_plan_pred" / "vae.pt") and Path(cfg.encoder).is_file()
+    assert "using the shipped" in capsys.readouterr().err
+    assert with_shipped_vae(cfg) == cfg                                   # the same at every start (resume)
+    assert with_shipped_vae(make_config(method="dqn_cnn_e2e")).encoder == ""  # no VAE to read
+    assert with_shipped_vae(make_config(method="ours", vae_dir="elsewhere")).encoder == ""  # the user's choice stands
+    (tmp_path / "runs" / "vae" / "rec_plan_pred").mkdir(parents=True)
+    (tmp_path / "runs" / "vae" / "rec_plan_pred" / "vae.pt").write_bytes(b"x")
+    assert with_shipped_vae(make_config(method="ours")).encoder == ""     # a VAE trained here wins

@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
+from pathlib import Path
 
 from sumo_bev.bridge import SimulationError
 from sumo_bev.cli import add_config_args, config_overrides
@@ -24,6 +26,7 @@ from sumo_bev.scenario import ScenarioError
 from . import methods
 from .agents.dqn import DQNAgentConfig
 from .loop import TrainConfig, train
+from .representations import heads_name
 from .vector import WorkerDied
 
 FLAG_NAMES = {"total_steps": "steps"}
@@ -49,6 +52,25 @@ def make_config(file=None, **overrides) -> TrainConfig:
     return from_dict(TrainConfig, data)
 
 
+SHIPPED_VAE_DIR = Path(__file__).resolve().parents[1] / "models" / "vae"
+"""The VAEs shipped beside the agents (a source checkout's models/vae/<heads>/vae.pt)."""
+
+
+def with_shipped_vae(cfg: TrainConfig) -> TrainConfig:
+    """A frozen-VAE run left at the default ``vae_dir`` with no VAE there reads the shipped one of its heads
+    (models/vae/<heads>/vae.pt) and says so on stderr; any other config comes back unchanged. The choice is the
+    same at every start of the run (so a resume matches), until a VAE of those heads is trained into ``vae_dir``."""
+    rep = methods.get(cfg.method).representation
+    if rep.kind != "frozen_vae" or cfg.encoder or cfg.vae_dir != TrainConfig().vae_dir or rep.encoder_path(cfg).is_file():
+        return cfg
+    shipped = SHIPPED_VAE_DIR / heads_name(rep.heads) / "vae.pt"
+    if not shipped.is_file():
+        return cfg
+    print(f"[train] no VAE at {rep.encoder_path(cfg)}: using the shipped {shipped} "
+          f"(train your own with: make train-vae HEADS={','.join(rep.heads)})", file=sys.stderr, flush=True)
+    return replace(cfg, encoder=str(shipped))
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m training.train", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -70,7 +92,7 @@ def main(argv=None) -> int:
         over = parse_sets(a.set)
         over.update(config_overrides(a, TrainConfig))
         over.update(config_overrides(a, DQNAgentConfig, fields=list(AGENT_FLAGS)))  # flat: only DQN agents take it
-        cfg = make_config(a.config, **over)
+        cfg = with_shipped_vae(make_config(a.config, **over))
         summary = train(cfg, a.out, resume=True if a.resume else None)
         print(json.dumps(summary, indent=1))
     except (ConfigError, FileNotFoundError, ValueError, WorkerDied, ScenarioError, SimulationError, OSError) as e:
