@@ -48,6 +48,7 @@ import torch
 from sumo_bev.atomic import replacing, torch_save as save_atomic
 from sumo_bev.config import ConfigError, checker, from_dict, to_dict, write_yaml
 from sumo_bev.csvio import CSVLog
+from sumo_bev.distributed import EXECUTORS, check_executor
 
 from . import methods
 from .agents.base import Agent, LoopSettings
@@ -96,7 +97,16 @@ class TrainConfig:
     total_steps: int = 100_000
     """Agent steps = decisions (env steps summed over the vector envs); at decision_s 0.5 s, 100 k is 50 k simulated seconds."""
     num_envs: int = 2
-    """Parallel environments (one SUMO process each; 1 = in-process)."""
+    """Parallel environments (one SUMO process or Ray actor each; 1 = in-process under executor 'local'). Every
+    vector step gives one decision per env, so num_envs decisions; the replay ratio (see ``train_every``) is counted
+    per vector step and is the same under executor 'local' and 'ray' for the same num_envs."""
+    executor: str = "local"
+    """Where the envs run: 'local' (processes of this machine, gymnasium's AsyncVectorEnv; imports no Ray) or
+    'ray' (one Ray actor per env, training/ray_vector.py: on the cluster at ``ray_address``, else Ray started here
+    with num_envs + 1 CPUs). The same seeds give the same episodes and weights under both; may change on resume."""
+    ray_address: str = ""
+    """Ray cluster to join with executor 'ray' (``ray start --head``'s address, e.g. 10.0.0.1:6379, or 'auto');
+    empty = start Ray on this machine. May change on resume."""
     seed: int = 0
     """Seed of the networks, the exploration and the episode seeds."""
     agent: dict = field(default_factory=dict)
@@ -124,8 +134,13 @@ class TrainConfig:
     learning_starts: int = 2_000
     """Agent steps of random-policy data before learning."""
     train_every: int = 1
-    """Vector steps between gradient updates (1 = one update per num_envs agent steps; SB3's default is 4).
-    With 0.5 s decisions an agent step costs ~5 SUMO steps, so updates are cheap beside the simulation."""
+    """Vector steps between gradient updates. The replay ratio: from the vector step at which learning_starts
+    decisions are collected (and the replay holds batch_size), every vector step is an update opportunity and every
+    train_every-th one is one gradient step on batch_size transitions. A vector step is num_envs decisions (agent
+    steps), less the envs that only reset after an ending (NEXT_STEP autoreset), so the ratio is
+    1 / (train_every x num_envs) gradient steps per decision (slightly more, by those reset steps); 1 = one update
+    per num_envs decisions, SB3's default is 4. It does not depend on the executor (local or ray). With 0.5 s
+    decisions an agent step costs ~5 SUMO steps, so updates are cheap beside the simulation."""
     curriculum: list[Stage] = field(default_factory=lambda: [Stage(0, 5_000), Stage(10, 15_000), Stage(50, 25_000), Stage(100, 0)])
     """Traffic stages (see the module docstring)."""
     curriculum_mode: str = "steps"
@@ -152,7 +167,7 @@ class TrainConfig:
     progress: bool = True
     """Show a tqdm progress bar."""
     torch_threads: int = 0
-    """torch CPU threads in the trainer; 0 = 1 when num_envs > 1 (OpenMP spin-waiting threads otherwise
+    """torch CPU threads in the trainer; 0 = 1 when num_envs > 1 or executor 'ray' (OpenMP spin-waiting threads otherwise
     starve the SUMO worker processes: measured 6 vs 50+ steps/s on 2 cores), else torch's default."""
 
     def validate(self, where=""):
@@ -176,6 +191,7 @@ class TrainConfig:
         need(self.n_step == 1 or issubclass(known[self.method].replay, ReplayBuffer), "n_step",
              f"n-step returns need a state replay; method {self.method!r} uses {known[self.method].replay.__name__}")
         need(self.train_every >= 1, "train_every", "must be >= 1")
+        need(self.executor in EXECUTORS, "executor", f"must be one of {', '.join(EXECUTORS)}, got {self.executor!r}")
         problem = names_problem(self.affordances)
         need(problem is None, "affordances", problem)
         # the agent's section: parsed by the method's agent config, kept resolved (every field, defaults filled in)
@@ -249,7 +265,7 @@ TRAIN_COLUMNS = ["step", "td_loss", "q_mean", "epsilon", "stage", "vehicles", "s
 
 
 RESUMABLE_CHANGES = ("total_steps", "device", "progress", "log_every", "checkpoint_every", "torch_threads",
-                     "keep_snapshots")
+                     "keep_snapshots", "executor", "ray_address")
 """Fields that may differ between a checkpoint's config and the run that resumes it."""
 
 
@@ -293,13 +309,15 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     device = resolve_device(cfg.device)
-    if cfg.torch_threads > 0 or cfg.num_envs > 1:
+    if cfg.torch_threads > 0 or cfg.num_envs > 1 or cfg.executor == "ray":
         torch.set_num_threads(cfg.torch_threads or 1)
 
     # method: representation (fails early on a missing or mismatched encoder), agent, replay
     method.representation.check(cfg, cfg.method)
     curriculum = Curriculum(cfg)
-    base_envs = make_vector_env(env_kwargs(cfg, cfg.curriculum[0].vehicles), cfg.num_envs)
+    check_executor(cfg.executor, "executor")
+    base_envs = make_vector_env(env_kwargs(cfg, cfg.curriculum[0].vehicles), cfg.num_envs, cfg.executor,
+                                cfg.ray_address)  # 'ray': holds the Ray session until base_envs.close()
     try:
         rep = method.representation.build(cfg, device, cfg.method, base_envs.single_observation_space)
         replay_bytes = method.replay_bytes(rep, cfg)
@@ -449,6 +467,9 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
     except WorkerDied as e:  # keep what was learnt: the same command resumes from here
         checkpoint()
         raise WorkerDied(f"{e}; checkpoint saved at step {step} in {ck_path}: run the same command to resume") from None
+    except BaseException:  # an error or Ctrl-C: no env process / Ray actor left behind (WorkerDied closed them)
+        envs.close()
+        raise
     finally:
         if bar is not None:
             bar.close()

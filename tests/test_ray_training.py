@@ -1,0 +1,168 @@
+"""Training rollouts on Ray actors (training/ray_vector.py): the same vector interface as the local vector env,
+the same episodes and weights under executor local and ray, and a killed actor named after a checkpoint (real
+SUMO, real Ray on this machine)."""
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+
+ray = pytest.importorskip("ray")
+
+from sumo_bev.distributed import ray_session  # noqa: E402
+from training.loop import Stage, TrainConfig, train  # noqa: E402
+from training.vae.checkpoint import write_untrained_checkpoint  # noqa: E402
+from training.vector import WorkerDied, make_vector_env  # noqa: E402
+
+KW = dict(scenario="intersection4", vehicles=0, control="speed", sim={"warmup_s": 0.5, "episode_length_s": 2.0})
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie is dead for our purpose
+        return f.read().split(")")[-1].split()[0] != "Z"
+
+
+def _gone(pids, within_s: float = 15.0) -> bool:
+    deadline = time.time() + within_s
+    while time.time() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.1)
+    return not any(_alive(p) for p in pids)
+
+
+@pytest.mark.timeout(120)
+def test_the_ray_vector_env_steps_like_the_local_one():
+    local, remote = make_vector_env(KW, 2), make_vector_env(KW, 2, "ray")
+    try:
+        assert remote.num_envs == 2
+        assert remote.single_observation_space == local.single_observation_space
+        assert remote.single_action_space == local.single_action_space
+        (o1, i1), (o2, i2) = local.reset(seed=10), remote.reset(seed=10)
+        np.testing.assert_array_equal(o1, o2)
+        assert list(i2["episode_seed"]) == [10, 11] and remote.seeds == [10, 11]
+        assert set(i1) == set(i2)
+        ended = None
+        for t in range(6):  # 2 s episodes at 0.5 s decisions: ends at step 4, the 5th step only resets
+            a = np.array([t % 3, 2])
+            r1, r2 = local.step(a), remote.step(a)
+            for x, y in zip(r1[:4], r2[:4]):
+                np.testing.assert_array_equal(x, y)
+                assert x.dtype == y.dtype
+            assert set(r1[4]) == set(r2[4])
+            for k in ("time_s", "_time_s", "episode_seed", "_episode_seed"):
+                np.testing.assert_array_equal(r1[4][k], r2[4][k])
+            assert set(r1[4]["events"]) == set(r2[4]["events"])
+            for k in r1[4]["events"]:
+                np.testing.assert_array_equal(r1[4]["events"][k], r2[4]["events"][k])
+            if ended is not None and t == ended + 1:  # NEXT_STEP autoreset: a fresh episode, reward 0, new seed
+                assert list(r2[1]) == [0.0, 0.0] and not r2[2].any() and not r2[3].any()
+                assert list(r2[4]["time_s"]) == [0.0, 0.0] and remote.seeds != [10, 11]
+            if ended is None and (r2[2] | r2[3]).all():
+                ended = t
+        assert ended is not None, "the 2 s episodes did not end"
+        assert remote.call("set_traffic", vehicles=3) == (True, True)
+        assert [tc.vehicles for tc in remote.call("base_traffic")] == [3, 3]  # reached every actor
+    finally:
+        local.close()
+        t0 = time.time()
+        remote.close()
+        assert time.time() - t0 < 15
+    assert _gone(remote.pids)
+
+
+def _cfg(vae, **kw) -> TrainConfig:
+    base = dict(scenario="intersection4", method="ours", vae_dir=str(vae), control="speed", total_steps=120,
+                num_envs=2, learning_starts=40, buffer_size=2000, batch_size=16, curriculum=[Stage(0, 0)],
+                episode_length_s=5.0, env={"sim": {"warmup_s": 0.5}}, progress=False, log_every=20,
+                checkpoint_every=10**5, seed=3)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def vae(tmp_path_factory):
+    d = tmp_path_factory.mktemp("vae")
+    write_untrained_checkpoint(d / "rec_plan_pred" / "vae.pt", heads=("rec", "plan", "pred"), profile="cpu", channels=8)
+    return d
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.timeout(180)
+def test_a_short_run_gives_the_same_episodes_and_weights_under_local_and_ray(vae, tmp_path):
+    s_local = train(_cfg(vae), tmp_path / "local")
+    s_ray = train(_cfg(vae, executor="ray"), tmp_path / "ray")
+    assert not ray.is_initialized()  # the run's Ray session ended with it
+    assert s_local["steps"] == s_ray["steps"] >= 120 and s_local["episodes"] == s_ray["episodes"] >= 2
+    assert s_local["gradient_steps"] == s_ray["gradient_steps"] > 0
+    rows_l, rows_r = _rows(tmp_path / "local" / "episodes.csv"), _rows(tmp_path / "ray" / "episodes.csv")
+    assert len(rows_l) >= 2 and rows_l == rows_r  # reward, length, success, seed ... value for value
+    a = torch.load(tmp_path / "local" / "checkpoint.pt", weights_only=True)["agent"]
+    b = torch.load(tmp_path / "ray" / "checkpoint.pt", weights_only=True)["agent"]
+    for net in ("q", "target"):
+        assert a[net].keys() == b[net].keys()
+        for k in a[net]:
+            assert torch.equal(a[net][k], b[net][k]), f"{net}.{k} differs"
+
+
+@pytest.mark.timeout(180)
+def test_a_killed_actor_is_named_after_a_checkpoint_and_leaves_no_process(vae, tmp_path):
+    out = tmp_path / "run"
+    seen = {}
+
+    def kill_when_logging(envs):
+        seen["pids"] = list(envs.pids)
+
+        def watch():
+            log = out / "train.csv"
+            while not (log.is_file() and len(log.read_text().splitlines()) >= 3):
+                time.sleep(0.05)
+            seen["seed"] = envs.seeds[1]
+            os.kill(envs.pids[1], signal.SIGKILL)
+        threading.Thread(target=watch, daemon=True).start()
+
+    cfg = _cfg(vae, executor="ray", total_steps=10**6, learning_starts=20)
+    t0 = time.time()
+    with pytest.raises(WorkerDied, match=r"env 1 \(ray actor \w+, pid \d+, node [\d.]+ .*episode seed \d+\).*"
+                                         r"checkpoint saved at step \d+") as e:
+        train(cfg, out, instrument=kill_when_logging)
+    assert f"pid {seen['pids'][1]}," in str(e.value) and f"episode seed {seen['seed']})" in str(e.value)
+    assert time.time() - t0 < 120
+    ck = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert ck["step"] >= 40
+    assert not ray.is_initialized()
+    assert _gone(seen["pids"]), "an actor (its SUMO) outlived the run"
+
+
+@pytest.mark.timeout(60)
+def test_executor_and_address_may_change_on_resume_and_are_checked(vae):
+    from training.loop import changed_settings
+    from sumo_bev.config import ConfigError
+
+    a, b = _cfg(vae), _cfg(vae, executor="ray", ray_address="10.0.0.1:6379")
+    a.validate(), b.validate()
+    assert changed_settings(a, b) == []
+    with pytest.raises(ConfigError, match="executor"):
+        _cfg(vae, executor="dask").validate()
+
+
+@pytest.mark.timeout(60)
+def test_a_session_already_open_is_joined_and_kept():
+    with ray_session(num_cpus=2):
+        envs = make_vector_env(KW, 1, "ray")
+        envs.reset(seed=0)
+        envs.close()
+        assert ray.is_initialized()
+    assert not ray.is_initialized()
