@@ -6,6 +6,8 @@ vae      CPU-profile VAE training img/s with the real loader vs tensors in memor
 agent    closed-loop training speed of ``ours`` on intersection5 at 100 vehicles: agent
          decisions/s, simulated seconds per wall second against raw libsumo with the same
          options, and where the time goes (shares of the 1-env run).
+ray      the same short training of ``ours`` with 2 envs through the local vector env and through Ray actors
+         (training/ray_vector.py), in alternating blocks of one run: decisions/s of each and their ratio.
 methods  the cost of each method of :data:`COST_METHODS` (ours, dqn_cnn_e2e, sac_ae, curl):
          decisions/s, gradient updates/s and time shares of the same short run.
 """
@@ -127,3 +129,38 @@ def methods_section(args) -> dict:
                        "gradient_updates_per_s = gradient steps per "
                        "second of update time (replay sampling included); share.dqn_update = the update's share of the run")
     return out
+
+
+RAY_ENVS = 2
+RAY_TARGET = 0.8
+"""Ray actors should run the trainer at >= this share of the local vector env's decisions/s (issue 27)."""
+
+
+@section("ray")
+def ray_section(args) -> dict:
+    """Training of ``ours`` on intersection5 at 100 vehicles with 2 envs: decisions/s through the local vector env and
+    through Ray actors (executor 'ray', Ray started here), alternating blocks in the same run, and their ratio."""
+    import statistics
+
+    from sumo_bev.distributed import ExecutorError, import_ray
+
+    try:
+        import_ray()
+    except ExecutorError as e:
+        return {"skipped": str(e)}
+    steps = max(100, args.steps // (5 * args.blocks))  # per run: the agent section's budget per env count, in blocks
+    rates: dict[str, list[float]] = {"local": [], "ray": []}
+    with _untrained_vae("sumo-bev-bench-ray-") as (tmp, enc):
+        for b in range(args.blocks):
+            for ex in (("local", "ray") if b % 2 == 0 else ("ray", "local")):  # load hits both alike
+                summary, _ = _timed_run("ours", enc, steps, RAY_ENVS, tmp / f"{ex}{b}", executor=ex)
+                rates[ex].append(summary["steps_per_s"])
+                log(f"ray: block {b + 1}/{args.blocks}: {ex}: {summary['steps_per_s']:.1f} decisions/s")
+    local, ray = statistics.median(rates["local"]), statistics.median(rates["ray"])
+    return {"decisions_per_s_local": round(local, 1), "decisions_per_s_ray": round(ray, 1),
+            "ray_over_local": round(ray / local, 3), "target": RAY_TARGET, "num_envs": RAY_ENVS,
+            "decisions_per_run": steps, "runs_each": args.blocks,
+            "blocks": {k: [round(v, 1) for v in vs] for k, vs in rates.items()},
+            "note": ("median over alternating runs (local, ray, ray, local, ...) of the same short training of ours "
+                     "(untrained CPU-profile VAE, speed control, default trainer settings, 100 vehicles); the time "
+                     "to start Ray and the actors is not counted (decisions/s starts after the first reset)")}

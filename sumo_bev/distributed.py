@@ -41,7 +41,10 @@ def ray_session(address: str | None = None, num_cpus: int | None = None, num_gpu
             if address:
                 ray.init(address=address, log_to_driver=False)
             else:
-                ray.init(num_cpus=num_cpus, num_gpus=num_gpus, log_to_driver=False, include_dashboard=False)
+                # address "local": a new instance here, even when a `ray start` cluster runs on this machine
+                # (ray.init() without an address would join the latest one, RAY_ADDRESS included)
+                ray.init(address="local", num_cpus=num_cpus, num_gpus=num_gpus, log_to_driver=False,
+                         include_dashboard=False)
         except ConnectionError as e:
             raise ExecutorError(f"cannot reach the Ray cluster at {address!r}: {e}") from None
         started = True

@@ -19,7 +19,7 @@ def test_every_section_is_registered_in_one_cli():
     r = _run("--help")
     assert r.returncode == 0, r.stderr
     choices = r.stdout.split("--only {", 1)[1].split("}", 1)[0].split(",")
-    assert set(choices) == {"results", "dataset", "vae", "agent", "methods"}
+    assert set(choices) == {"results", "dataset", "vae", "agent", "methods", "ray"}
 
 
 def test_a_tiny_simulator_run_gives_json_with_the_ratio_of_the_same_run():
