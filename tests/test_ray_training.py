@@ -4,6 +4,7 @@ SUMO, real Ray on this machine)."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 import signal
 import threading
@@ -144,6 +145,9 @@ def test_a_killed_actor_is_named_after_a_checkpoint_and_leaves_no_process(vae, t
     assert ck["step"] >= 40
     assert not ray.is_initialized()
     assert _gone(seen["pids"]), "an actor (its SUMO) outlived the run"
+    # the same run resumes from that checkpoint, here under the other executor
+    summary = train(dataclasses.replace(cfg, executor="local", total_steps=ck["step"] + 20), out)
+    assert summary["starts"] == 2 and summary["steps"] >= ck["step"] + 20
 
 
 @pytest.mark.timeout(60)
@@ -166,3 +170,52 @@ def test_a_session_already_open_is_joined_and_kept():
         envs.close()
         assert ray.is_initialized()
     assert not ray.is_initialized()
+
+
+TRAIN_UNTIL_KILLED = """
+import sys
+from training.loop import Stage, TrainConfig, train
+cfg = TrainConfig(scenario="intersection4", method="ours", vae_dir=sys.argv[1], control="speed", total_steps=10**6,
+                  num_envs=2, learning_starts=20, buffer_size=2000, batch_size=16, curriculum=[Stage(0, 0)],
+                  episode_length_s=5.0, env={"sim": {"warmup_s": 0.5}}, progress=False, checkpoint_every=10**5,
+                  executor="ray")
+train(cfg, sys.argv[2], instrument=lambda envs: open(sys.argv[3], "w").write(" ".join(map(str, envs.pids))))
+"""
+
+
+@pytest.mark.timeout(120)
+def test_a_killed_trainer_leaves_no_actor_and_no_ray_process(vae, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    pids_file = tmp_path / "pids"
+    p = subprocess.Popen([sys.executable, "-c", TRAIN_UNTIL_KILLED, str(vae), str(tmp_path / "run"), str(pids_file)],
+                         cwd=Path(__file__).parents[1], stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and not (pids_file.is_file() and pids_file.read_text()):
+            time.sleep(0.2)
+        assert pids_file.is_file(), "the trainer did not start its actors"
+        time.sleep(2)
+        actors = [int(x) for x in pids_file.read_text().split()]
+        r = subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True)
+        ray_procs = [int(x) for x in r.stdout.split()]  # the local Ray's gcs, raylet, ... started by the trainer
+        assert len(actors) == 2 and ray_procs
+        os.kill(p.pid, signal.SIGKILL)
+    finally:
+        p.wait()
+    assert _gone(actors + ray_procs, 20), "an actor or a Ray process outlived the killed trainer"
+
+
+def test_the_local_executor_imports_no_ray():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys, training.train, training.loop, training.vector\n"
+            "from training.vector import make_vector_env\n"
+            "assert 'ray' not in sys.modules, 'ray imported'\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parents[1], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
