@@ -219,3 +219,28 @@ def test_the_local_executor_imports_no_ray():
     r = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parents[1], capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+@pytest.mark.timeout(120)
+def test_actors_that_encode_send_the_states_of_the_trainers_encoder(vae, tmp_path):
+    from training.latent_env import FrozenRepresentation
+
+    path = vae / "rec_plan_pred" / "vae.pt"
+    enc = {"method": "ours", "path": str(path), "hazard_scale": None, "env": {}, "affordances": ["free"]}
+    rep = FrozenRepresentation(path, use_hazard=True)
+    local, remote = make_vector_env(KW, 2), make_vector_env(KW, 2, "ray", encode=enc)
+    try:
+        assert remote.encodes and remote.single_observation_space.shape == (rep.state_dim,)
+        (bev, _), (states, info) = local.reset(seed=4), remote.reset(seed=4)
+        np.testing.assert_allclose(states, rep(bev), rtol=0, atol=1e-5)
+        for _ in range(5):
+            bev, *_ = local.step(np.array([1, 2]))
+            states, *_ = remote.step(np.array([1, 2]))
+            np.testing.assert_allclose(states, rep(bev), rtol=0, atol=1e-5)
+    finally:
+        local.close()
+        remote.close()
+    s = train(_cfg(vae, executor="ray", ray_encode=True, total_steps=60), tmp_path / "run")
+    assert s["steps"] >= 60 and s["gradient_steps"] > 0
+    with pytest.raises(Exception, match="ray_encode"):
+        _cfg(vae, ray_encode=True).validate()

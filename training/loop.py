@@ -107,6 +107,11 @@ class TrainConfig:
     ray_address: str = ""
     """Ray cluster to join with executor 'ray' (``ray start --head``'s address, e.g. 10.0.0.1:6379, or 'auto');
     empty = start Ray on this machine. May change on resume."""
+    ray_encode: bool = False
+    """With executor 'ray' and a frozen-VAE method: each actor encodes its own BEV with the frozen encoder (one CPU
+    thread, batch 1), so only the state travels and the encoder's cost spreads over the nodes; the VAE must then
+    be at the same absolute path on every node. The states equal the trainer's batched encoding to float rounding,
+    not bit for bit: such a run is not value-for-value the local one. May change on resume."""
     seed: int = 0
     """Seed of the networks, the exploration and the episode seeds."""
     agent: dict = field(default_factory=dict)
@@ -192,6 +197,9 @@ class TrainConfig:
              f"n-step returns need a state replay; method {self.method!r} uses {known[self.method].replay.__name__}")
         need(self.train_every >= 1, "train_every", "must be >= 1")
         need(self.executor in EXECUTORS, "executor", f"must be one of {', '.join(EXECUTORS)}, got {self.executor!r}")
+        need(not self.ray_encode or (self.executor == "ray" and known[self.method].representation.kind == "frozen_vae"),
+             "ray_encode", f"needs executor 'ray' and a frozen-VAE method (got executor {self.executor!r}, "
+                           f"method {self.method!r})")
         problem = names_problem(self.affordances)
         need(problem is None, "affordances", problem)
         # the agent's section: parsed by the method's agent config, kept resolved (every field, defaults filled in)
@@ -265,7 +273,7 @@ TRAIN_COLUMNS = ["step", "td_loss", "q_mean", "epsilon", "stage", "vehicles", "s
 
 
 RESUMABLE_CHANGES = ("total_steps", "device", "progress", "log_every", "checkpoint_every", "torch_threads",
-                     "keep_snapshots", "executor", "ray_address")
+                     "keep_snapshots", "executor", "ray_address", "ray_encode")
 """Fields that may differ between a checkpoint's config and the run that resumes it."""
 
 
@@ -316,8 +324,14 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
     method.representation.check(cfg, cfg.method)
     curriculum = Curriculum(cfg)
     check_executor(cfg.executor, "executor")
+    encode = None
+    if cfg.ray_encode:  # the actors encode (TrainConfig.ray_encode): the frozen VAE's load() arguments
+        if cfg.executor != "ray" or method.representation.kind != "frozen_vae":
+            raise ConfigError("ray_encode: needs executor 'ray' and a frozen-VAE method")
+        encode = {"method": cfg.method, "path": str(method.representation.encoder_path(cfg).resolve()),
+                  "hazard_scale": cfg.hazard_scale, "env": dict(cfg.env), "affordances": list(cfg.affordances)}
     base_envs = make_vector_env(env_kwargs(cfg, cfg.curriculum[0].vehicles), cfg.num_envs, cfg.executor,
-                                cfg.ray_address)  # 'ray': holds the Ray session until base_envs.close()
+                                cfg.ray_address, encode)  # 'ray': holds the Ray session until base_envs.close()
     try:
         rep = method.representation.build(cfg, device, cfg.method, base_envs.single_observation_space)
         replay_bytes = method.replay_bytes(rep, cfg)
@@ -330,7 +344,7 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
         raise
     print(f"[train] {cfg.method}: replay {method.replay.__name__} of {cfg.buffer_size} needs {replay_bytes / 2**30:.3f} GiB "
           f"(limit replay_memory_gb={cfg.replay_memory_gb})", file=sys.stderr, flush=True)
-    envs = method.representation.wrap(base_envs, rep)
+    envs = base_envs if getattr(base_envs, "encodes", False) else method.representation.wrap(base_envs, rep)
     n_actions = int(envs.single_action_space.n)
     agent: Agent = method.make_agent(rep, n_actions, agent_cfg, cfg.loop_settings(), device)
     buffer = method.make_replay(rep, cfg)

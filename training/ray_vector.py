@@ -13,6 +13,9 @@ under both executors:
 * ``call(name, ...)`` calls ``env.get_wrapper_attr(name)`` in every actor (the curriculum's ``set_traffic``).
 * a dead actor (killed, out of memory, its node gone) raises :class:`sumo_bev.procs.WorkerDied` naming the env
   index, its current episode seed, the actor's pid and node; the trainer checkpoints on it (training/loop.py).
+* with ``encode`` each actor applies the run's frozen encoder to its own BEV (one CPU thread, batch 1), so only
+  the state travels (``TrainConfig.ray_encode``); the states equal the trainer's batched encoding to float
+  rounding, not bit for bit, so such a run is not value-for-value the local one.
 * ``close()`` asks the actors to close their env (``STOP_JOIN_S`` at most), then kills them; it never blocks.
 
 Each actor is a ``ray.remote(num_cpus=1, max_concurrency=1)`` class actor in a process of its own (libsumo runs one
@@ -35,23 +38,38 @@ from sumo_bev.procs import STOP_JOIN_S, WorkerDied
 class EnvWorker:
     """One sumo_bev env in a Ray actor process; steps with NEXT_STEP autoreset like gymnasium's async worker."""
 
-    def __init__(self, kwargs: dict):
+    def __init__(self, kwargs: dict, encode: dict | None = None):
         import sumo_bev
 
         self.env = sumo_bev.make(**kwargs)
         self.autoreset = False
+        self.rep = None
+        if encode:  # the frozen encoder here: observations leave the actor as states
+            import torch
+
+            from . import methods
+
+            torch.set_num_threads(1)
+            m = encode["method"]
+            self.rep = methods.get(m).representation.load(encode["path"], "cpu", m, encode["hazard_scale"],
+                                                          encode["env"], encode["affordances"])
+
+    def _obs(self, obs):
+        return obs if self.rep is None else self.rep(obs[None])[0]
 
     def describe(self) -> dict:
         import ray
 
         ctx = ray.get_runtime_context()
-        return {"observation_space": self.env.observation_space, "action_space": self.env.action_space,
+        space = self.env.observation_space if self.rep is None else gym.spaces.Box(-np.inf, np.inf, self.rep.state_shape,
+                                                                                  np.float32)
+        return {"observation_space": space, "action_space": self.env.action_space,
                 "pid": os.getpid(), "node": ctx.get_node_id(), "ip": ray.util.get_node_ip_address()}
 
     def reset(self, seed, options):
         obs, info = self.env.reset(seed=seed, options=options)
         self.autoreset = False
-        return obs, info
+        return self._obs(obs), info
 
     def step(self, action):
         if self.autoreset:
@@ -60,7 +78,7 @@ class EnvWorker:
         else:
             obs, reward, term, trunc, info = self.env.step(action)
         self.autoreset = bool(term or trunc)
-        return obs, reward, term, trunc, info
+        return self._obs(obs), reward, term, trunc, info
 
     def call(self, name: str, args, kwargs):
         if name in ("reset", "step", "close"):
@@ -86,8 +104,12 @@ def _actor_class(ray):
 class RayVectorEnv(gym.vector.VectorEnv):
     """``num_envs`` sumo_bev envs (``sumo_bev.make(**kwargs)``), one per Ray actor (see the module docstring)."""
 
-    def __init__(self, kwargs: dict, num_envs: int, address: str = ""):
+    def __init__(self, kwargs: dict, num_envs: int, address: str = "", encode: dict | None = None):
+        """encode: None, or the frozen encoder each actor applies to its own BEV (keys method, path -- absolute,
+        on every node --, hazard_scale, env, affordances: :meth:`training.representations.FrozenVAE.load`'s
+        arguments); then the observations are the states and :attr:`encodes` is true."""
         self.num_envs = int(num_envs)
+        self.encodes = bool(encode)
         self.closed = False
         self._stack = ExitStack()
         self.actors: list = []
@@ -97,7 +119,7 @@ class RayVectorEnv(gym.vector.VectorEnv):
             self.ray = ray = self._stack.enter_context(ray_session(address or None, num_cpus=self.num_envs + 1))
             self._errors = (ray.exceptions.RayActorError, ray.exceptions.ActorUnavailableError)
             cls = _actor_class(ray)
-            self.actors = [cls.remote(dict(kwargs)) for _ in range(self.num_envs)]
+            self.actors = [cls.remote(dict(kwargs), encode) for _ in range(self.num_envs)]
             self.where = self._get([a.describe.remote() for a in self.actors], "start")
         except BaseException:
             self.close()

@@ -29,18 +29,19 @@ def _make_env(kwargs: dict, parent_pid: int | None):
     return thunk
 
 
-def make_vector_env(kwargs: dict, num_envs: int, executor: str = "local", address: str = ""):
+def make_vector_env(kwargs: dict, num_envs: int, executor: str = "local", address: str = "", encode: dict | None = None):
     """num_envs sumo_bev envs (``sumo_bev.make(**kwargs)``).
 
     executor 'local': in-process for 1, one process each otherwise (AsyncVectorEnv). 'ray': one Ray actor each
-    (training/ray_vector.py; joins the cluster at ``address``, or starts Ray here), same interface and numbers.
+    (training/ray_vector.py; joins the cluster at ``address``, or starts Ray here), same interface and numbers;
+    ``encode`` (ray only): the frozen encoder each actor applies (:class:`training.ray_vector.RayVectorEnv`).
     """
     from sumo_bev.distributed import check_executor
 
     if check_executor(executor) == "ray":
         from .ray_vector import RayVectorEnv
 
-        return RayVectorEnv(kwargs, num_envs, address)
+        return RayVectorEnv(kwargs, num_envs, address, encode)
     if num_envs == 1:
         return gym.vector.SyncVectorEnv([_make_env(kwargs, None)])
     fns = [_make_env(kwargs, os.getpid()) for _ in range(num_envs)]
