@@ -19,6 +19,10 @@ loop passes as :class:`training.agents.base.LoopSettings`).
   ``'success'``: a stage ends once the success rate over the last ``success_window``
   episodes reaches ``success_threshold`` (and at least ``steps`` steps passed); the last
   stage never ends. A new stage applies from each env's next episode.
+* Executor: the envs run in processes of this machine (``executor='local'``, training/vector.py) or in Ray
+  actors, one env each (``'ray'``, training/ray_vector.py, on the cluster at ``ray_address``); the same
+  vector interface, seeds and numbers. The replay ratio is ``train_every`` vector steps per gradient step
+  (see its docstring), whatever the executor.
 * Logs: TensorBoard and ``episodes.csv`` (per episode: reward, length, success, crash,
   red-light crossings, stage, vehicles, epsilon, and the episode seed that replays it), ``train.csv`` (TD loss, Q, epsilon,
   steps/s). Checkpoints (``checkpoint.pt``: networks, optimiser, counters, RNG states,

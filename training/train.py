@@ -2,6 +2,8 @@
 
     python -m training.train --scenario intersection5 --method ours --control full --out runs/rl/NAME
     python -m training.train --config training/configs/cpu_speed.yaml --method sac_ae --steps 45000 --out runs/rl/X
+    python -m training.train --config training/configs/cpu_speed.yaml --num-envs 8 --executor ray \
+        --ray-address HEAD:6379 --out runs/rl/Y          # the envs in Ray actors on a cluster
 
 Settings: :class:`training.loop.TrainConfig` defaults < ``--config`` YAML < ``--set FIELD=VALUE`` <
 the flags (one per TrainConfig field, its docstring the help; ``--steps`` is ``total_steps``, ``--double``
