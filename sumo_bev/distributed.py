@@ -41,7 +41,10 @@ def ray_session(address: str | None = None, num_cpus: int | None = None, num_gpu
             if address:
                 ray.init(address=address, log_to_driver=False)
             else:
-                ray.init(num_cpus=num_cpus, num_gpus=num_gpus, log_to_driver=False, include_dashboard=False)
+                # "local": a new instance even when this machine runs another (ray.init() without an address
+                # would join the cluster named in /tmp/ray/ray_current_cluster, e.g. one started by `ray start`)
+                ray.init(address="local", num_cpus=num_cpus, num_gpus=num_gpus, log_to_driver=False,
+                         include_dashboard=False)
         except ConnectionError as e:
             raise ExecutorError(f"cannot reach the Ray cluster at {address!r}: {e}") from None
         started = True
