@@ -133,32 +133,43 @@ class UnitRunner:
             self.policies[key] = p
         return p
 
-    def run(self, task: dict, on_reset=None, on_episode=None) -> dict:
+    def episode(self, task: dict, k: int, on_reset=None) -> dict:
+        """Episode `k` of a unit: {'key': (label, vehicles, run), 'row': its episodes.csv row, 'gif': path or None}."""
         env = self.get_env(task["env_kwargs"])
         pol = self.get_policy(task["entry"], task["control"], task["device"])
-        rows, gifs = [], []
-        for k in range(task["episodes"]):
-            recorder = None
-            if k < task["record"]:
-                from evaluation.record import EpisodeRecorder
+        recorder = None
+        if k < task["record"]:
+            from evaluation.record import EpisodeRecorder
 
-                recorder = EpisodeRecorder(pol, env.max_decisions, env.decision_s, task["record_every"], task["record_scale"],
-                                           title=f"{pol.label}  {task['scenario']}  {task['vehicles']} veh  run {task['run']} ep {k}")
-            row = run_episode(env, pol, eval_seed(task["run"], k, task["seed_base"]), task["vehicles"], task["aggressive"],
-                              on_reset, recorder)
-            row.update(method=pol.label, vehicles=task["vehicles"], run=task["run"], episode=k)
-            rows.append(row)
-            if recorder is not None:
-                gifs.append(recorder.save(Path(task["out"]) / "gifs" / gif_name(pol.label, task["vehicles"], task["run"], k)))
+            recorder = EpisodeRecorder(pol, env.max_decisions, env.decision_s, task["record_every"], task["record_scale"],
+                                       title=f"{pol.label}  {task['scenario']}  {task['vehicles']} veh  run {task['run']} ep {k}")
+        row = run_episode(env, pol, eval_seed(task["run"], k, task["seed_base"]), task["vehicles"], task["aggressive"],
+                          on_reset, recorder)
+        row.update(method=pol.label, vehicles=task["vehicles"], run=task["run"], episode=k)
+        gif = None
+        if recorder is not None:
+            gif = recorder.save(Path(task["out"]) / "gifs" / gif_name(pol.label, task["vehicles"], task["run"], k))
+        return {"key": (pol.label, task["vehicles"], task["run"]), "row": row, "gif": gif}
+
+    def run(self, task: dict, on_reset=None, on_episode=None) -> dict:
+        """Every episode of a unit, in order; returns :func:`unit_result`."""
+        eps = []
+        for k in range(task["episodes"]):
+            eps.append(self.episode(task, k, on_reset))
             if on_episode is not None:
-                on_episode(row)
-        return {"key": (pol.label, task["vehicles"], task["run"]), "rows": rows, "gifs": gifs}
+                on_episode(eps[-1]["row"])
+        return unit_result(eps)
 
     def close(self):
         if self.env is not None:
             self.env.close()
         self.env = None
         self.env_key = None
+
+
+def unit_result(episodes: list[dict]) -> dict:
+    """The result of a unit from its episodes (:meth:`UnitRunner.episode`, in order): {'key', 'rows', 'gifs'}."""
+    return {"key": episodes[0]["key"], "rows": [e["row"] for e in episodes], "gifs": [e["gif"] for e in episodes if e["gif"]]}
 
 
 def run_episode(env, policy, seed: int, vehicles: int, aggressive: float, on_reset=None, recorder=None) -> dict:
@@ -211,10 +222,32 @@ def _worker_run(task: dict, on_episode) -> dict:
     return _WORKER.run(task, on_episode=on_episode)
 
 
+def _worker_episode(task: dict, k: int) -> dict:
+    return _WORKER.episode(task, k)
+
+
 def describe_unit(task: dict, episode: int) -> str:
     """Episode `episode` of an evaluation unit, for messages: method, scenario, vehicles, run, episode, seed."""
     return (f"{task['entry']['label']} on {task['scenario']}, {task['vehicles']} vehicles, run {task['run']}, "
             f"episode {episode} (seed {eval_seed(task['run'], episode, task['seed_base'])})")
+
+
+def _absolute(path):
+    """`path` made absolute when it names a file here (an actor may run in another directory or on another node)."""
+    if path is None or not Path(str(path)).exists():
+        return path
+    return str(Path(str(path)).resolve())
+
+
+def ray_tasks(tasks: list[dict]) -> list[dict]:
+    """Copies of `tasks` for Ray actors: the policy, encoder, scenario and output paths absolute (on a cluster they
+    must lie on a filesystem every node shares); nothing that reaches a result changes."""
+    out = []
+    for t in tasks:
+        e = dict(t["entry"], spec=_absolute(t["entry"]["spec"]), encoder=_absolute(t["entry"]["encoder"]))
+        env_kwargs = dict(t["env_kwargs"], scenario=_absolute(t["env_kwargs"]["scenario"]))
+        out.append(dict(t, entry=e, env_kwargs=env_kwargs, out=str(Path(t["out"]).resolve())))
+    return out
 
 
 def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 100), runs: int = 3,
@@ -222,7 +255,8 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
              labels=None, encoders=None, device: str = "cpu", record: int = 0, record_every: int = 2,
              record_scale: int = 2, workers: int = 1, threads: int | None = None, progress: bool = True,
              on_reset=None, style: str = "separate", title: str = "", extra_config: dict | None = None,
-             seed_base: int = EVAL_SEED_BASE, seeds_as_runs: bool = False, acts=None) -> dict:
+             seed_base: int = EVAL_SEED_BASE, seeds_as_runs: bool = False, acts=None, executor: str = "local",
+             ray_address: str | None = None) -> dict:
     """Run the protocol (:mod:`evaluation.evaluate` describes it); returns {'units_run', 'episodes_run', 'results',
     'summary', 'out', 'gifs', 'seconds', 'control'}.
 
@@ -236,6 +270,10 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
     acts: per policy, how a trained one acts (evaluation.policies.ACT_MODES; None = greedy, the protocol).
     on_reset(env): called after every reset, before the first action (in-process only; tests use it to
     place obstacles). threads: torch threads (None = leave as is; the CLI sets 1 beside SUMO).
+    executor: 'local' (this process, or `workers` worker processes; Ray is not imported) or 'ray' (up to
+    `workers` Ray actors, :mod:`evaluation.ray_pool`, on the cluster at ray_address or on a local Ray with
+    `workers` CPUs). The executor changes neither the numbers nor the protocol: a folder started with one
+    resumes with the other.
     """
     vehicles = parse_vehicles(vehicles)
     if runs < 1 or not 1 <= episodes <= RUN_STRIDE:
@@ -244,8 +282,14 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
         raise ValueError(f"--aggressive must be in [0, 1], got {aggressive}")
     if workers < 1 or record < 0 or record_every < 1 or record_scale < 1:
         raise ValueError("--workers, --record-every and --record-scale must be >= 1, --record >= 0")
-    if workers > 1 and on_reset is not None:
-        raise ValueError("on_reset hooks run in-process only: use workers=1")
+    from sumo_bev.distributed import check_executor
+
+    try:
+        check_executor(executor, "--executor")
+    except RuntimeError as e:
+        raise ValueError(str(e)) from None
+    if (workers > 1 or executor != "local") and on_reset is not None:
+        raise ValueError("on_reset hooks run in-process only: use workers=1 and executor 'local'")
     if isinstance(seed_base, bool) or not isinstance(seed_base, (int, np.integer)) or not 0 <= int(seed_base) < 2**31 - RUN_STRIDE * max(runs, 1):
         raise ValueError(f"--seed-base must be an integer in [0, 2**31 - {RUN_STRIDE} * runs), got {seed_base!r}")
     seed_base = int(seed_base)
@@ -256,6 +300,8 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
     if threads:
         torch.set_num_threads(int(threads))
     device = str(resolve_device(device, "--device"))
+    if executor == "ray" and device != "cpu":
+        raise ValueError(f"--executor ray evaluates on CPU actors (one CPU each, no GPU): use --device cpu, not {device}")
     from sumo_bev.scenario import load as load_scenario
 
     load_scenario(scenario)  # fails early on an unknown scenario
@@ -348,7 +394,17 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
                    file=sys.stderr, mininterval=0.5)
     t0 = time.time()
     try:
-        if workers == 1 or len(tasks) <= 1:
+        if not tasks:
+            pass
+        elif executor == "ray":
+            from sumo_bev.distributed import ray_session
+
+            from evaluation.ray_pool import run_units as run_on_ray
+
+            with ray_session(ray_address, num_cpus=workers):
+                run_on_ray(ray_tasks(tasks), workers, _worker_episode, _worker_init, (int(threads or 1),), describe_unit,
+                           add, on_episode=(lambda: bar.update(1)) if bar is not None else None, combine=unit_result)
+        elif workers == 1 or len(tasks) == 1:
             runner = UnitRunner()
             for p, e in zip(pols, entries):
                 runner.policies[e["key"]] = p
@@ -359,7 +415,7 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
                     add(runner.run(t, on_reset=on_reset, on_episode=(lambda _r: bar.update(1)) if bar is not None else None))
             finally:
                 runner.close()
-        elif tasks:
+        else:
             from evaluation.pool import run_units
 
             run_units(tasks, workers, _worker_run, _worker_init, (int(threads or 1),), describe_unit, add,

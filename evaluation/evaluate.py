@@ -44,6 +44,7 @@ import sys
 from pathlib import Path
 
 from sumo_bev.config import ConfigError, parse_sets
+from sumo_bev.distributed import ExecutorError
 from sumo_bev.procs import WorkerDied
 
 from .episodes import evaluate
@@ -106,8 +107,9 @@ def run_cli(a, style: str = "separate", title: str = "", extra_config: dict | No
                        aggressive=a.aggressive, control=a.control, env=parse_sets(a.set, "sim.episode_length_s=30"), labels=per["label"],
                        encoders=per["encoder"], device=a.device, record=a.record, record_every=a.record_every,
                        record_scale=a.record_scale, workers=a.workers, threads=a.threads, progress=not a.no_progress,
-                       style=style, title=title, extra_config=extra_config, acts=per["act"])
-    except (ConfigError, FileNotFoundError, ValueError, WorkerDied) as e:
+                       style=style, title=title, extra_config=extra_config, acts=per["act"],
+                       executor=a.executor, ray_address=a.ray_address)
+    except (ConfigError, ExecutorError, FileNotFoundError, ValueError, WorkerDied) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(Path(res["out"], "tables.md").read_text())

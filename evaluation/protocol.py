@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 
+from sumo_bev.distributed import EXECUTORS
 from sumo_bev.env import SELF_SEED_LIMIT
 
 # --------------------------------------------------------------------------------------
@@ -29,7 +30,8 @@ def eval_seed(run: int, episode: int, base: int = EVAL_SEED_BASE) -> int:
     return int(base) + int(run) * RUN_STRIDE + int(episode)
 
 
-# settings that must not change when an OUT directory is resumed
+# settings that must not change when an OUT directory is resumed (not the executor, workers or threads: where
+# the episodes run changes no number, so a folder started locally resumes on Ray and back)
 PROTOCOL_KEYS = ("scenario", "episodes", "aggressive", "control", "env", "seeds", "seeds_as_runs")
 
 
@@ -86,12 +88,19 @@ def policy_entries(policies, labels=None, encoders=None, acts=None) -> list[dict
 
 
 def add_protocol_args(ap: argparse.ArgumentParser, runs: int, episodes: int) -> None:
-    """The options every evaluating command shares: vehicle counts, runs, episodes, device, processes, env overrides."""
+    """The options every evaluating command shares: vehicle counts, runs, episodes, device, processes (local or
+    Ray), env overrides."""
     ap.add_argument("--vehicles", default="10,50,100", help="comma-separated background vehicle counts (default 10,50,100)")
     ap.add_argument("--runs", type=int, default=runs, help=f"runs per vehicle count (default {runs})")
     ap.add_argument("--episodes", type=int, default=episodes, help=f"episodes per run (default {episodes})")
     ap.add_argument("--device", default="cpu", help="device of the encoders and Q-networks: cpu (default), cuda, auto")
     ap.add_argument("--workers", type=int, default=1, help="parallel evaluation processes, one SUMO each (default 1)")
+    ap.add_argument("--executor", choices=EXECUTORS, default="local",
+                    help="where the episodes run: local (this machine's processes, the default; Ray is not imported) or "
+                         "ray (one Ray actor per --workers, each one process and one CPU)")
+    ap.add_argument("--ray-address", default=None, metavar="ADDR",
+                    help="with --executor ray: the cluster to join (HOST:PORT of `ray start --head`, or auto); "
+                         "default: start Ray on this machine with --workers CPUs")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process (default 1: beside SUMO more threads spin)")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="environment override, e.g. sim.episode_length_s=30 or reward.collision=-100 (YAML value)")

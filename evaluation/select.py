@@ -27,6 +27,7 @@ from pathlib import Path
 
 from sumo_bev.atomic import replacing, write_json
 from sumo_bev.config import ConfigError, parse_sets
+from sumo_bev.distributed import ExecutorError
 from sumo_bev.procs import WorkerDied
 
 from evaluation.episodes import evaluate
@@ -104,8 +105,8 @@ def main(argv=None) -> int:
     try:
         out = select(a.run, a.scenario, a.aggressive, a.vehicles, a.runs, a.episodes, a.seed_base,
                      env=parse_sets(a.set, "sim.episode_length_s=30"), device=a.device, workers=a.workers,
-                     threads=a.threads, progress=not a.no_progress)
-    except (ConfigError, FileNotFoundError, ValueError, WorkerDied) as e:
+                     threads=a.threads, progress=not a.no_progress, executor=a.executor, ray_address=a.ray_address)
+    except (ConfigError, ExecutorError, FileNotFoundError, ValueError, WorkerDied) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     for c in out["candidates"]:
