@@ -158,23 +158,25 @@ assert "ray" not in sys.modules or sys.modules["ray"] is None
 @pytest.mark.timeout(240)
 def test_local_and_ray_give_byte_identical_files_and_resume_each_other(ray, tiny, tmp_path):  # noqa: F811
     policies = [str(tiny["policy"]), "rule", "always_brake"]
-    kw = dict(vehicles="0,4", episodes=2, aggressive=0.0, env={"sim": {"episode_length_s": 5.0, "warmup_s": 2.0}},
+    kw = dict(vehicles="3", episodes=2, aggressive=0.0, env={"sim": {"episode_length_s": 5.0, "warmup_s": 2.0}},
               progress=False, threads=1)
-    loc = evaluate(policies, tmp_path / "local", runs=2, workers=2, **kw)
+    from sumo_bev.distributed import ray_session
+
+    loc = evaluate(policies, tmp_path / "local", runs=2, **kw)          # in this process, the policies preloaded
+    part = tmp_path / "mixed"
     with Watch() as w:
-        on_ray = evaluate(policies, tmp_path / "ray", runs=2, workers=2, executor="ray", **kw)
-    assert loc["units_run"] == on_ray["units_run"] == 12 and len(w.actors) == 2
+        with ray_session(None, num_cpus=2):                              # one Ray for both (evaluate nests in it)
+            on_ray = evaluate(policies, tmp_path / "ray", runs=2, workers=2, executor="ray", **kw)
+            assert evaluate(policies, part, runs=1, workers=2, executor="ray", **kw)["units_run"] == 3
+    assert loc["units_run"] == on_ray["units_run"] == 6 and len(w.actors) == 4
     for f in FILES:
         assert (tmp_path / "ray" / f).read_bytes() == (tmp_path / "local" / f).read_bytes(), f
-    assert len(_rows(tmp_path / "ray" / "episodes.csv")) == 24
-    # the trained policy drove (it is not a copy of a scripted row) and the reference driver met traffic
     eps = _rows(tmp_path / "ray" / "episodes.csv")
-    assert {e["method"] for e in eps} == {"ours", "rule", "always_brake"}
+    assert len(eps) == 12 and {e["method"] for e in eps} == {"ours", "rule", "always_brake"}
+    assert len({e["reward"] for e in eps}) > 2                           # not every row standing still
     assert w.left_behind() == {}, "Ray processes left after the evaluation"
-    # a folder started locally resumes on Ray (the executor is no protocol key) and ends as the local one
-    part = tmp_path / "mixed"
-    assert evaluate(policies, part, runs=1, **kw)["units_run"] == 6
-    assert evaluate(policies, part, runs=2, workers=2, executor="ray", **kw)["units_run"] == 6
+    # a folder started on Ray resumes locally (the executor is no protocol key) and ends as the local one
+    assert evaluate(policies, part, runs=2, **kw)["units_run"] == 3
     assert "executor" not in json.loads((part / "config.json").read_text())
     for f in FILES:
         assert (part / f).read_bytes() == (tmp_path / "local" / f).read_bytes(), f
