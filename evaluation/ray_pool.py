@@ -48,12 +48,13 @@ def _describe_actor(ray, where_ref) -> str:
 
 
 def _reason(err) -> str:
-    """Ray's reason for a dead actor, in one line (the part after 'died' that names the exit)."""
+    """Ray's reason for a dead actor: its first sentence about the exit, e.g. 'Worker unexpectedly exits with a
+    connection error code 2' for a killed process."""
     text = " ".join(str(err).split())
     for marker in ("Worker exit detail: ", "The actor died because ", "The actor is dead because "):
         i = text.find(marker)
         if i >= 0:
-            return text[i + len(marker):][:200].rstrip(". ")
+            return text[i + len(marker):].split(". ", 1)[0][:200].rstrip(". ")
     return type(err).__name__
 
 
