@@ -159,7 +159,7 @@ assert "ray" not in sys.modules or sys.modules["ray"] is None
 def test_local_and_ray_give_byte_identical_files_and_resume_each_other(ray, tiny, tmp_path):  # noqa: F811
     policies = [str(tiny["policy"]), "rule", "always_brake"]
     kw = dict(vehicles="3", episodes=2, aggressive=0.0, env={"sim": {"episode_length_s": 5.0, "warmup_s": 2.0}},
-              progress=False, threads=1)
+              progress=False, threads=1, record=1, record_every=5)
     from sumo_bev.distributed import ray_session
 
     loc = evaluate(policies, tmp_path / "local", runs=2, **kw)          # in this process, the policies preloaded
@@ -171,6 +171,10 @@ def test_local_and_ray_give_byte_identical_files_and_resume_each_other(ray, tiny
     assert loc["units_run"] == on_ray["units_run"] == 6 and len(w.actors) == 4
     for f in FILES:
         assert (tmp_path / "ray" / f).read_bytes() == (tmp_path / "local" / f).read_bytes(), f
+    gifs = sorted(p.name for p in (tmp_path / "local" / "gifs").iterdir())
+    assert len(gifs) == 3 and sorted(p.name for p in (tmp_path / "ray" / "gifs").iterdir()) == gifs
+    for g in gifs:                                                       # written by the actors, the same frames
+        assert (tmp_path / "ray" / "gifs" / g).read_bytes() == (tmp_path / "local" / "gifs" / g).read_bytes(), g
     eps = _rows(tmp_path / "ray" / "episodes.csv")
     assert len(eps) == 12 and {e["method"] for e in eps} == {"ours", "rule", "always_brake"}
     assert len({e["reward"] for e in eps}) > 2                           # not every row standing still
