@@ -288,6 +288,8 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
         check_executor(executor, "--executor")
     except RuntimeError as e:
         raise ValueError(str(e)) from None
+    if ray_address and executor != "ray":
+        raise ValueError(f"--ray-address {ray_address} is for --executor ray (the executor is {executor!r})")
     if (workers > 1 or executor != "local") and on_reset is not None:
         raise ValueError("on_reset hooks run in-process only: use workers=1 and executor 'local'")
     if isinstance(seed_base, bool) or not isinstance(seed_base, (int, np.integer)) or not 0 <= int(seed_base) < 2**31 - RUN_STRIDE * max(runs, 1):

@@ -126,6 +126,8 @@ def test_every_evaluating_command_takes_the_executor_flags_and_it_is_no_protocol
     assert "executor" not in PROTOCOL_KEYS and "workers" not in PROTOCOL_KEYS
     with pytest.raises(ValueError, match="--executor must be one of local, ray"):
         evaluate(["always_brake"], "unused", executor="slurm", progress=False)
+    with pytest.raises(ValueError, match="--ray-address h:1 is for --executor ray"):
+        evaluate(["always_brake"], "unused", ray_address="h:1", progress=False)
 
 
 @pytest.mark.timeout(120)
