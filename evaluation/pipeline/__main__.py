@@ -1,10 +1,13 @@
-"""The pipeline's command line: ``python -m evaluation.pipeline --profile demo|cpu|paper [--root R] [--plan] ...``."""
+"""The pipeline's command line: ``python -m evaluation.pipeline --profile demo|cpu|paper|FILE [--root R] [--plan]
+[--executor local|ray [--ray-address ADDR]] ...``."""
 from __future__ import annotations
 
 import argparse
 import json
 import sys
 from pathlib import Path
+
+from sumo_bev.distributed import EXECUTORS, ExecutorError
 
 from . import __doc__ as PIPELINE_DOC
 from .plan import is_done, plan
@@ -17,7 +20,8 @@ def main(argv=None) -> int:
 
     signal.signal(signal.SIGTERM, _exit_on_sigterm)  # so that the scheduler's cleanup runs on `kill`
     ap = argparse.ArgumentParser(prog="python -m evaluation.pipeline", description=PIPELINE_DOC.split("\n\n")[0])
-    ap.add_argument("--profile", choices=profile_names(), default="demo")
+    ap.add_argument("--profile", default="demo", metavar="NAME|FILE",
+                    help=f"a shipped profile ({', '.join(profile_names())}) or a profile YAML file (default demo)")
     ap.add_argument("--root", default=None, help="output folder (default runs/<profile>)")
     ap.add_argument("--device", default="auto", help="auto | cpu | cuda")
     ap.add_argument("--jobs", type=int, default=None, help="units at once (default: the profile's)")
@@ -25,8 +29,17 @@ def main(argv=None) -> int:
                     help="run only these units and the units under them (rl/roundabout = every agent of the roundabout; "
                          "the others count as done if they are)")
     ap.add_argument("--plan", action="store_true", help="list the units, done or not, and exit")
+    ap.add_argument("--executor", choices=EXECUTORS, default="local",
+                    help="local: units in child processes here, --jobs at once (default; no Ray); ray: each ready unit "
+                         "a Ray task with its CPUs (and a GPU for VAEs and agents on cuda), side by side on the cluster")
+    ap.add_argument("--ray-address", default=None, metavar="ADDR",
+                    help="with --executor ray: the cluster to join (host:port of `ray start --head`, or auto); "
+                         "default: start Ray here with --jobs CPUs")
     ap.add_argument("--unit", default=None, help=argparse.SUPPRESS)  # the scheduler's child processes
+    ap.add_argument("--no-lock", action="store_true", help=argparse.SUPPRESS)  # a Ray task's child: the driver holds it
     a = ap.parse_args(argv)
+    if a.ray_address and a.executor != "ray":
+        ap.error("--ray-address needs --executor ray")
     try:
         prof = load_profile(a.profile)
         root = Path(a.root or f"runs/{prof.name}")
@@ -43,14 +56,14 @@ def main(argv=None) -> int:
                 print(f"error: no unit {a.unit!r} in profile {prof.name}", file=sys.stderr)
                 return 2
             try:
-                info = run_unit(unit, root)
+                info = run_unit(unit, root, lock=not a.no_lock)
             except UnitBusy as e:
                 print(f"error: {e}", file=sys.stderr)
                 return 3
             print(f"[unit {unit.key}] done: {json.dumps(info, default=str)[:400]}", flush=True)
             return 0
-        outputs = run(prof, root, a.device, a.jobs, a.only)
-    except (ValueError, FileNotFoundError) as e:
+        outputs = run(prof, root, a.device, a.jobs, a.only, executor=a.executor, ray_address=a.ray_address)
+    except (ValueError, FileNotFoundError, ExecutorError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print("\nOutputs:")

@@ -19,9 +19,10 @@ from pathlib import Path
 
 from .profiles import Profile
 
-UNIT_COLUMNS = ["unit", "stage", "status", "start", "wall_s", "starts", "wall_s_all", "log"]
+UNIT_COLUMNS = ["unit", "stage", "status", "start", "wall_s", "starts", "wall_s_all", "log", "error"]
 """units.csv: ``start`` (epoch s) and ``wall_s`` are the unit's last start; ``starts`` and ``wall_s_all`` count
-every start since it was last done (a unit stopped and resumed from its checkpoint: the run's whole cost)."""
+every start since it was last done (a unit stopped and resumed from its checkpoint: the run's whole cost);
+``error`` says why a ``failed`` start failed (the unit, and under Ray the node and Ray's error)."""
 
 
 @dataclass
