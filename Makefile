@@ -8,6 +8,7 @@ VEHICLES ?= 100
 FRAMES   ?= 20000
 WORKERS  ?= 2
 EXECUTOR ?= local
+RAY_ADDRESS ?=
 DATA     ?= data/bev
 HEADS    ?= rec,plan,pred
 PROFILE  ?= cpu
@@ -24,6 +25,8 @@ RUNS     ?= 3
 ROOT     ?= runs/$(PROFILE)
 JOBS     ?=
 comma := ,
+# the executor switch of every long job: local (default, no Ray) or ray (on the cluster at RAY_ADDRESS, else Ray here)
+EXEC_FLAGS = --executor $(EXECUTOR) $(if $(RAY_ADDRESS),--ray-address $(RAY_ADDRESS))
 HEADS_NAME = $(subst $(comma),_,$(HEADS))
 # trained here (runs/rl) if any, else the agents shipped under models/
 POLICIES = $(or $(wildcard runs/rl/$(SCENARIO)/$(METHOD)/seed*/policy.pt),$(wildcard models/$(SCENARIO)/$(METHOD)/seed*/policy.pt))
@@ -38,13 +41,15 @@ help:
 	@echo "make bench   - set up if needed, then print the speed benchmark as JSON"
 	@echo "make docs    - set up if needed, then build the documentation site into site/ (strict)"
 	@echo "make nets    - build (netconvert) and check the shipped scenarios"
-	@echo "make dataset [FRAMES=20000 WORKERS=2 EXECUTOR=local|ray]  - BEV dataset under $(DATA)"
+	@echo "make dataset [FRAMES=20000 WORKERS=2]  - BEV dataset under $(DATA)"
 	@echo "make train-vae [HEADS=rec,plan,pred PROFILE=cpu|paper]    - multi-head VAE under runs/vae/<heads>"
 	@echo "make train-rl SCENARIO=intersection5 [METHOD=ours CONTROL=speed|full SEED=0 STEPS=45000 VAE_DIR=runs/vae RL_CONFIG=...]"
 	@echo "make evaluate SCENARIO=... METHOD=... [RUNS=3 EPISODES=100]  - paper tables under runs/eval/ (runs/rl agents, else models/)"
 	@echo "make generalise [METHOD=...]  - intersection5 agents on intersection4 (paper Table IV)"
 	@echo "make curves   - learning curves of every run under runs/rl"
 	@echo "make reproduce [PROFILE=cpu|paper ROOT=runs/PROFILE JOBS=]  - the paper's experiments end to end, resumable"
+	@echo "  dataset, train-rl, evaluate, generalise and reproduce take EXECUTOR=local|ray [RAY_ADDRESS=host:port]:"
+	@echo "  local (default) runs here without Ray; ray runs on the cluster at RAY_ADDRESS, else on a Ray started here"
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -77,7 +82,7 @@ demo-env: $(STAMP)
 	$(PY) -m sumo_bev.demo --scenario $(SCENARIO) --vehicles $(VEHICLES) --out runs/demo
 
 dataset: $(STAMP)
-	$(PY) -m sumo_bev.dataset build $(DATA) --frames $(FRAMES) --workers $(WORKERS) --executor $(EXECUTOR)
+	$(PY) -m sumo_bev.dataset build $(DATA) --frames $(FRAMES) --workers $(WORKERS) $(EXEC_FLAGS)
 	$(PY) -m sumo_bev.dataset inspect $(DATA)
 
 train-vae: $(STAMP)
@@ -86,22 +91,24 @@ train-vae: $(STAMP)
 train-rl: $(STAMP)
 	$(PY) -m training.train --config $(RL_CONFIG) --scenario $(SCENARIO) --method $(METHOD) --control $(CONTROL) \
 	    --seed $(SEED) $(if $(STEPS),--steps $(STEPS)) --device $(DEVICE) --aggressive $(AGGRESSIVE) --vae-dir $(VAE_DIR) \
-	    --out runs/rl/$(SCENARIO)/$(METHOD)/seed$(SEED)
+	    --out runs/rl/$(SCENARIO)/$(METHOD)/seed$(SEED) $(EXEC_FLAGS)
 
 evaluate: $(STAMP)
 	$(PY) -m evaluation.evaluate $(addprefix --policy ,$(POLICIES)) --scenario $(SCENARIO) \
-	    --aggressive $(AGGRESSIVE) --runs $(RUNS) --episodes $(EPISODES) --device $(DEVICE) --out runs/eval/$(SCENARIO)
+	    --aggressive $(AGGRESSIVE) --runs $(RUNS) --episodes $(EPISODES) --device $(DEVICE) --out runs/eval/$(SCENARIO) \
+	    $(EXEC_FLAGS)
 
 generalise: $(STAMP)
 	$(PY) -m evaluation.generalise $(addprefix --policy ,$(GEN_POLICIES)) \
 	    --aggressive $(AGGRESSIVE) --runs $(RUNS) --episodes $(EPISODES) --device $(DEVICE) \
-	    --out runs/eval/generalise
+	    --out runs/eval/generalise $(EXEC_FLAGS)
 
 curves: $(STAMP)
 	$(PY) -m evaluation.curves --runs runs/rl --out runs/eval/curves.png
 
 reproduce: $(STAMP)
-	$(PY) -m evaluation.pipeline --profile $(PROFILE) --root $(ROOT) --device $(DEVICE) $(if $(JOBS),--jobs $(JOBS))
+	$(PY) -m evaluation.pipeline --profile $(PROFILE) --root $(ROOT) --device $(DEVICE) $(if $(JOBS),--jobs $(JOBS)) \
+	    $(EXEC_FLAGS)
 
 bench: $(STAMP)
 	$(PY) -m benchmarks --json

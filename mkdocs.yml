@@ -70,6 +70,7 @@ nav:
       - Methods and training: methods-and-training.md
       - Shipped agents: shipped-agents.md
       - Evaluation and the pipeline: evaluation-and-pipeline.md
+      - Running on a cluster: cluster.md
   - Performance: performance.md
   - Troubleshooting: troubleshooting.md
   - Code map: code-map.md

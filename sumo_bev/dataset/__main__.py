@@ -27,7 +27,9 @@ def main(argv=None) -> int:
     add_config_args(b, DatasetConfig, BUILD_FLAGS, title="dataset settings (override the --config file)")
     b.add_argument("--workers", type=int, default=None, help="worker processes (default: CPU cores)")
     b.add_argument("--executor", choices=["local", "ray"], default="local")
-    b.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
+    b.add_argument("--ray-address", "--address", dest="ray_address", default=None, metavar="ADDR",
+                   help="with --executor ray: the Ray cluster to join (host:port of `ray start --head`, or auto); "
+                        "default: start Ray here (--address: its old name)")
     b.add_argument("--max-shards", type=int, default=None, help=argparse.SUPPRESS)
     i = sub.add_parser("inspect", help="counts, channel statistics and a PNG of samples")
     i.add_argument("path")
@@ -42,7 +44,7 @@ def main(argv=None) -> int:
             data.update(config_overrides(a, DatasetConfig, BUILD_FLAGS))
             cfg = from_dict(DatasetConfig, data)
             t = time.time()
-            man = build(a.out, cfg, a.workers, a.executor, a.address, max_shards=a.max_shards)
+            man = build(a.out, cfg, a.workers, a.executor, a.ray_address, max_shards=a.max_shards)
             print(f"{a.out}: {man['frames']} frames in {len(man['shards'])} shards ({time.time() - t:.0f} s this run)")
         else:
             png = a.png or str(Path(a.path) / "samples.png")
