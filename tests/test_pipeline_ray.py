@@ -90,7 +90,7 @@ def test_small_profile_runs_as_ray_tasks_and_a_second_run_starts_nothing(tmp_pat
     p = _pipeline(tmp_path / "small.yaml", root)
     again, _ = p.communicate(timeout=120)
     assert p.returncode == 0, again[-3000:]
-    assert "0 to run now" in again and "Ray task" not in again
+    assert "0 to run now" in again and "submit " not in again and "Ray started" not in again  # no Ray at all
     assert json.loads((root / "outputs.json").read_text())["ran"] == 0
     assert read_units(root / "units.csv") == rows
 
