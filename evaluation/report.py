@@ -155,6 +155,17 @@ def stage_times(root: Path) -> list[str]:
     return out
 
 
+def failed_units(root: Path) -> list[str]:
+    """Markdown bullets: the units whose last start failed, each with why (``units.csv``'s ``error``: the unit, and
+    under Ray the node and Ray's error); the next run of the pipeline starts them again."""
+    rows = [r for r in read_units(root / "units.csv").values() if r["status"] == "failed"]
+    if not rows:
+        return []
+    return ["Failed at their last start (the next run starts them again, from their checkpoints):", ""] + [
+        f"- `{r['unit']}`: {(r.get('error') or 'see ' + str(r.get('log') or 'its log')).replace('|', '/')}"
+        for r in rows] + [""]
+
+
 def write_report(profile, root, when: float | None = None, commit: str | None = None) -> str:
     """Write ``<root>/README.md`` from the plan of ``profile`` and the finished files under ``root``; returns its path.
 
@@ -181,7 +192,7 @@ def write_report(profile, root, when: float | None = None, commit: str | None = 
               "## Progress", "", "| stage | units done / planned |", "|---|---|"]
     lines += [f"| {STAGE_NAMES.get(k, k)} | {d[0]} / {d[1]} |" for k, d in per_stage.items()]
     lines += ["", "Wall time of the units run so far (`units.csv`; units run side by side, so the stage spans overlap):",
-              ""] + stage_times(root) + [""]
+              ""] + stage_times(root) + [""] + failed_units(root)
 
     scen_title = {"roundabout": "Roundabout", "intersection5": "5-way intersection"}
     for scenario in profile.scenarios:

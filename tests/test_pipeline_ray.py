@@ -134,6 +134,7 @@ def test_a_killed_node_fails_its_unit_by_name_and_the_next_start_resumes_it(tmp_
         rows = read_units(root / "units.csv")
         assert rows[AGENT]["status"] == "failed" and AGENT in rows[AGENT]["error"] and "node" in rows[AGENT]["error"]
         assert all(rows[k] == r for k, r in done_before.items())  # nothing finished is lost or run again
+        assert f"- `{AGENT}`: unit {AGENT}: its Ray task failed on node" in (root / "README.md").read_text()
         deadline = time.time() + 30  # the unit's process ended with its node
         while _unit_processes(root) and time.time() < deadline:
             time.sleep(0.5)
@@ -160,3 +161,35 @@ def test_a_killed_node_fails_its_unit_by_name_and_the_next_start_resumes_it(tmp_
             driver.wait()
         cluster.shutdown()
     assert not _unit_processes(root)
+
+
+def test_a_stopped_ray_driver_stops_its_units_and_lets_go_of_their_locks(tmp_path):
+    """SIGTERM to the driver: the running unit's task is cancelled and its process ends, its start is recorded
+    ``stopped`` (resumed later), its lock is released and the report is rewritten."""
+    import signal
+
+    write_yaml(to_dict(SMALL), tmp_path / "small.yaml")
+    root = tmp_path / "run"
+    driver = _pipeline(tmp_path / "small.yaml", root)
+    try:
+        log = root / "logs" / "vae__rec_plan_pred.log"
+        deadline = time.time() + 180
+        while not (log.is_file() and "started" in log.read_text()) and time.time() < deadline:
+            time.sleep(0.2)
+        assert log.is_file(), "the VAE never started"
+        while len(_unit_processes(root)) < 2 and time.time() < deadline:  # the driver and the unit's process
+            time.sleep(0.2)
+        assert int(_lock_path(root, "vae/rec_plan_pred").read_text()) == driver.pid
+        driver.send_signal(signal.SIGTERM)
+        out, _ = driver.communicate(timeout=120)
+        assert driver.returncode != 0, out[-2000:]
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+            driver.wait()
+    deadline = time.time() + 30
+    while _unit_processes(root) and time.time() < deadline:
+        time.sleep(0.5)
+    assert not _unit_processes(root)
+    assert read_units(root / "units.csv")["vae/rec_plan_pred"]["status"] == "stopped"
+    assert not list((root / "locks").glob("*.pid")) and (root / "README.md").is_file()

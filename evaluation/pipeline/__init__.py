@@ -7,7 +7,9 @@
 
 The work is a graph of units (one dataset, one VAE per head set and dataset share, one agent
 per scenario x method x seed, one evaluation per scenario x method, ...), run by up to
-``--jobs`` processes at once, each unit when the units it needs are done. A unit is done when
+``--jobs`` processes at once, each unit when the units it needs are done; with ``--executor ray``
+(``--ray-address`` for a cluster) every ready unit is a Ray task with its resources instead
+(docs/cluster.md). A unit is done when
 its final files exist, so the pipeline resumes at the unit where it stopped, also from a fresh
 clone that holds the finished files of an earlier run (the dataset, checkpoints and TensorBoard
 logs are never needed for that): an interrupted VAE or agent continues from its checkpoint, an

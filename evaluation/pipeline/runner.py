@@ -289,7 +289,7 @@ class _RayTask:
         except OSError:
             return "", None
         hits = re.findall(rf"^\[ray [^\]]*\] unit {re.escape(self.key)} started ([\d.]+) on node (.*), worker pid",
-                          text, re.M)
+                          text, re.MULTILINE)
         return (hits[-1][1], float(hits[-1][0])) if hits else ("", None)
 
     def result(self):
@@ -354,7 +354,13 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
     ray = remote = None
     max_cpus, gpus = None, 0.0
     if executor == "ray" and todo:
+        import signal
+        import threading
+
+        on_term = signal.getsignal(signal.SIGTERM)
         ray = stack.enter_context(ray_session(ray_address, num_cpus=jobs))
+        if callable(on_term) and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, on_term)  # Ray's own SIGTERM handler aborts the process: keep ours
         remote = ray.remote(_unit_task_fn())
         nodes = [n for n in ray.nodes() if n.get("Alive")]
         max_cpus = max((n["Resources"].get("CPU", 0) for n in nodes), default=1)
