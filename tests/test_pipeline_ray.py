@@ -44,7 +44,8 @@ SMALL = Profile(
                   "env": {"sim": {"warmup_s": 3, "episode_length_s": 10}, "decision_s": 0.1}},
     eval_env={"sim": {"warmup_s": 3, "episode_length_s": 10}})
 """The demo profile's graph (one dataset, one VAE, one agent, a reference row and the agent's row, the report)
-at the size of tests/test_pipeline.py's TINY: the demo itself takes minutes on 2 cores (docs/cluster.md)."""
+at the size of tests/test_pipeline.py's TINY: the demo profile itself took 16 min under --executor ray here (2 cores
+shared with other jobs, 2026-12-18; its VAE alone 11 min), too long for CI."""
 
 AGENT = "rl/intersection5/ours/seed0"
 
