@@ -47,3 +47,24 @@ def torch_save(obj, path):
             torch.save(obj, f)
             f.flush()
             os.fsync(f.fileno())
+
+
+def torch_load(path, what: str = "checkpoint", map_location="cpu"):
+    """``torch.load(path, weights_only=True)`` with one named error for a file torch cannot read (truncated,
+    damaged, not a torch file): ``ValueError("<path>: unreadable <what> (...)")`` that says what to do, without
+    torch's advice to unpickle it with ``weights_only=False`` (never do that with a file you did not write)."""
+    import torch
+
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # noqa: BLE001 - torch raises many types for bad files
+        text = str(e)
+        if "zip archive" in text or "central directory" in text or getattr(e, "errno", None) == 22:
+            why = "truncated or not a torch zip file"
+        elif "Weights only load failed" in text or type(e).__name__ == "UnpicklingError":
+            why = "holds more than tensors and plain data, or is not a torch file; it is not loaded, as that could run code"
+        else:
+            why = f"{type(e).__name__}: {text.strip().splitlines()[0][:160] if text.strip() else 'unreadable'}"
+        raise ValueError(f"{path}: unreadable {what} ({why}); restore or re-create the file") from None

@@ -56,6 +56,8 @@ class SumoBEVEnv(gym.Env):
     def __init__(self, scenario="intersection5", vehicles: int | None = None, aggressive: float | None = None,
                  control: str | None = None, seed: int | None = None, render_mode: str | None = None,
                  config: EnvConfig | None = None, **overrides):
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ConfigError(f"seed: expected a non-negative integer or None, got {seed!r}")
         cfg = config or EnvConfig()
         top = dict(overrides)
         traffic = dict(top.get("traffic") or {})

@@ -389,3 +389,35 @@ def test_export_into_a_file_is_a_named_error(tmp_path, capsys):
     assert scenario.main(["export", "intersection4", str(tmp_path / "f")]) == 2
     err = capsys.readouterr().err
     assert err == f"error: {tmp_path / 'f'}: the output path exists and is not a directory\n"
+
+
+@pytest.mark.parametrize("seed", ["abc", -1, 1.5, True])
+def test_a_bad_seed_is_refused_at_make_naming_the_field(seed):
+    with pytest.raises(ConfigError, match="seed: expected a non-negative integer"):
+        sumo_bev.make("intersection5", vehicles=0, seed=seed)
+
+
+def test_a_damaged_model_file_is_named_without_torchs_unpickling_advice(tmp_path, capsys):
+    """Garbage and truncated policy.pt / vae.pt / checkpoint.pt: one named error, no advice to use weights_only=False."""
+    import torch
+
+    from training.policy_file import read_policy_file
+    from training.train import main as train_main
+    from training.vae.checkpoint import load_checkpoint
+
+    garbage = tmp_path / "policy.pt"
+    garbage.write_bytes(b"not a checkpoint" * 64)
+    torch.save({"w": torch.zeros(4096)}, tmp_path / "full.pt")
+    data = (tmp_path / "full.pt").read_bytes()
+    truncated = tmp_path / "vae.pt"
+    truncated.write_bytes(data[: len(data) // 2])
+    for load, path in ((read_policy_file, garbage), (load_checkpoint, truncated), (load_checkpoint, garbage)):
+        with pytest.raises(ValueError) as e:
+            load(path)
+        assert str(path) in str(e.value) and "unreadable" in str(e.value) and "weights_only" not in str(e.value)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "checkpoint.pt").write_bytes(data[: len(data) // 3])  # a resume finds a truncated checkpoint
+    assert train_main(["--out", str(run), "--method", "dqn_cnn_e2e", "--steps", "10"]) == 2
+    err = capsys.readouterr().err
+    assert "checkpoint.pt: unreadable training checkpoint (truncated" in err and "Traceback" not in err

@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sumo_bev.atomic import replacing, torch_save as save_atomic
+from sumo_bev.atomic import replacing, torch_load, torch_save as save_atomic
 from sumo_bev.config import ConfigError, checker, from_dict, to_dict, write_yaml
 from sumo_bev.csvio import CSVLog
 from sumo_bev.distributed import EXECUTORS, check_executor
@@ -307,7 +307,7 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
     ck_path = out / "checkpoint.pt"
     if resume is True and not ck_path.is_file():
         raise FileNotFoundError(f"--resume given but {ck_path} does not exist")
-    ck = torch.load(ck_path, map_location="cpu", weights_only=True) if (resume is not False and ck_path.is_file()) else None
+    ck = torch_load(ck_path, "training checkpoint") if (resume is not False and ck_path.is_file()) else None
     if ck is not None:
         diff = changed_settings(from_dict(TrainConfig, methods.upgrade_config(ck["config"])), cfg)
         if diff:

@@ -22,9 +22,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import torch
 
-from sumo_bev.atomic import torch_save
+from sumo_bev.atomic import torch_load, torch_save
 
 from .methods import upgrade_config
 
@@ -52,10 +51,7 @@ def read_policy_file(path) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"policy checkpoint not found: {path} (train one with: python -m training.train "
                                 f"--out {path.parent} ...; it writes policy.pt when training finishes)")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - torch raises many types for bad files
-        raise ValueError(f"{path}: unreadable policy checkpoint: {e}") from None
+    ck = torch_load(path, "policy checkpoint")
     raw = ck.get("config") if isinstance(ck, dict) else None
     cfg = upgrade_config(raw) if isinstance(raw, dict) else {}
     agent_cfg = cfg.get("agent") or {}

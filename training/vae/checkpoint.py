@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from sumo_bev import channels as ch
-from sumo_bev.atomic import torch_save
+from sumo_bev.atomic import torch_load, torch_save
 from sumo_bev.config import from_dict, to_dict
 
 from .config import VAEConfig, make_config, stored_config
@@ -36,10 +36,7 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        ck = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as e:  # noqa: BLE001 - torch raises many types for bad files
-        raise ValueError(f"{path}: unreadable checkpoint: {e}") from None
+    ck = torch_load(path, "checkpoint", map_location)
     if not isinstance(ck, dict) or ck.get("format") != CKPT_FORMAT:
         raise ValueError(f"{path}: not a {CKPT_FORMAT} checkpoint")
     ch.check_spec(ck.get("channel_spec"), str(path))
