@@ -393,3 +393,46 @@ def test_logged_seeds_are_the_reconstructed_ones_and_rerun_drives_the_last_episo
     with pytest.raises(ValueError, match="was resumed"):  # another start drew other seeds
         rerun(out, last=3)
     assert rerun_main(["--run", str(tmp_path / "none")]) == 2
+
+
+def test_the_traced_state_graph_gives_the_eager_numbers_at_every_batch_size(encoders):
+    """FrozenRepresentation runs encoder, prediction head, hazard and plan extent as one traced TorchScript graph:
+    bit for bit the layer-by-layer states, for real BEVs and whatever the batch size."""
+    import sumo_bev
+    from training.methods import get
+
+    env = sumo_bev.make("intersection5", vehicles=30, seed=4, sim=ENV["sim"])
+    try:
+        frames = [env.reset(seed=4)[0]] + [env.step(4)[0] for _ in range(5)]
+    finally:
+        env.close()
+    bevs = np.stack(frames)
+    path = encoders / "rec_plan_pred" / "vae.pt"
+    for method in ("ours", "ours_plan", "ours_aff", "dqn_rec"):
+        vae = path if method != "dqn_rec" else encoders / "rec" / "vae.pt"
+        rep = get(method).representation.load(vae, "cpu", method)
+        for batch in (bevs[:1], bevs[:2], bevs, bevs[3:4]):   # the graph is traced on the first batch only
+            np.testing.assert_array_equal(rep.encode(batch), rep.encode_eager(batch))
+
+
+def test_overlap_updates_while_the_workers_step_and_keeps_the_replay_ratio(encoders, tmp_path, monkeypatch):
+    """With overlap the gradient step of a vector step runs between step_async and step_wait of the worker processes;
+    without it, after the store; the same number of gradient steps either way."""
+    from training.vector import GuardedVectorEnv
+
+    order: list[str] = []
+    for name in ("step_async", "step_wait"):
+        orig = getattr(GuardedVectorEnv, name)
+        monkeypatch.setattr(GuardedVectorEnv, name, lambda self, *a, _o=orig, _n=name: (order.append(_n), _o(self, *a))[1])
+    orig_update = DQNAgent.update
+    monkeypatch.setattr(DQNAgent, "update", lambda self, *a: (order.append("update"), orig_update(self, *a))[1])
+    counts = {}
+    for overlap in (True, False):
+        order.clear()
+        s = train(_tiny(encoders, total_steps=120, num_envs=2, learning_starts=40, checkpoint_every=10**6,
+                        overlap=overlap), tmp_path / f"o{overlap}")
+        trio = [order[i:i + 3] for i in range(len(order) - 2) if order[i] == "step_async"]
+        inside = sum(t == ["step_async", "update", "step_wait"] for t in trio)
+        assert (inside > 0) == overlap and "update" in order
+        counts[overlap] = s["gradient_steps"]
+    assert abs(counts[True] - counts[False]) <= 1   # learning starts one vector step later with overlap

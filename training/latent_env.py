@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -37,6 +38,34 @@ def hazard(route, pred, scale: float | None = None):
     d = route - pred
     return -scale * 0.5 * (d * d).sum(axis=(-2, -1)) if isinstance(d, np.ndarray) else \
         -scale * 0.5 * (d * d).sum(dim=(-2, -1))
+
+
+class _StateNet(torch.nn.Module):
+    """Encoder mu + hazard h + plan extent g of a float BEV batch (B, 11, H, W) in [0, 1], channels-last, in one
+    module, so that it runs as one traced and frozen TorchScript graph (:func:`_traced`)."""
+
+    def __init__(self, encoder, pred_head, plan_head, hazard_scale):
+        super().__init__()
+        self.encoder, self.pred_head, self.plan_head = encoder, pred_head, plan_head
+        self.hazard_scale = hazard_scale
+
+    def forward(self, x):
+        mu, _ = self.encoder(x)
+        parts = [mu.float()]
+        if self.pred_head is not None:
+            pred = torch.sigmoid(self.pred_head(mu).float())[:, 0]
+            parts.append(hazard(x[:, ROUTE], pred, self.hazard_scale)[:, None])
+        if self.plan_head is not None:
+            parts.append(plan_extent(torch.sigmoid(self.plan_head(mu).float())[:, 0])[:, None])
+        return torch.cat(parts, dim=1)
+
+
+def _traced(net: torch.nn.Module, example: torch.Tensor):
+    """``net`` traced on ``example`` and frozen (TorchScript): the same numbers as eager, without Python's per-layer
+    dispatch (1.3-1.7x less time per batch on one CPU thread at 64x64, ``make bench`` section ``agent``)."""
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")  # TracerWarning of the input-shape check, and TorchScript's deprecation note
+        return torch.jit.freeze(torch.jit.trace(net.eval(), example, check_trace=False))
 
 
 class FrozenRepresentation:
@@ -71,6 +100,8 @@ class FrozenRepresentation:
         self.checkpoint = str(path)
         self.model = model
         self.seconds = 0.0  # time spent encoding (for throughput accounting)
+        self._net = _StateNet(self.encoder, self.pred_head, self.plan_head, hazard_scale)
+        self._graph = None  # the traced _net, made at the first batch (:func:`_traced`)
 
     @property
     def state_dim(self) -> int:
@@ -101,17 +132,30 @@ class FrozenRepresentation:
         if tuple(x.shape[1:]) != self.input_shape:
             raise ValueError(f"observation shape {tuple(x.shape[1:])} does not match the encoder's input {self.input_shape} "
                              f"({self.checkpoint})")
-        x = x.to(self.device).float().mul_(1.0 / 255.0)
-        mu, _ = self.encoder(x.contiguous(memory_format=torch.channels_last))
-        parts = [mu.float()]
-        if self.use_hazard:
-            pred = torch.sigmoid(self.pred_head(mu).float())[:, 0]
-            parts.append(hazard(x[:, ROUTE], pred, self.hazard_scale)[:, None])
-        if self.use_plan:
-            parts.append(plan_extent(torch.sigmoid(self.plan_head(mu).float())[:, 0])[:, None])
+        x = x.to(self.device).float().mul_(1.0 / 255.0).contiguous(memory_format=torch.channels_last)
+        if self._graph is None:
+            self._graph = _traced(self._net, x)
+        state = self._graph(x)
         if self.affordances is not None:
-            parts.append(self.affordances(x))
-        return torch.cat(parts, dim=1).cpu().numpy()
+            state = torch.cat([state, self.affordances(x)], dim=1)
+        return state.cpu().numpy()
+
+    def encode_eager(self, bev: np.ndarray) -> np.ndarray:
+        """:meth:`encode` without the traced graph (layer by layer, as PyTorch runs the modules): the reference the
+        tests and the benchmark compare it with."""
+        graph, self._graph = self._graph, _EagerGraph(self._net)
+        try:
+            return self.encode(bev)
+        finally:
+            self._graph = graph
+
+
+class _EagerGraph:
+    def __init__(self, net):
+        self.net = net
+
+    def __call__(self, x):
+        return self.net(x)
 
 
 def plan_extent(plan):
@@ -150,3 +194,14 @@ class LatentVectorObservation(gym.vector.VectorObservationWrapper):
     def observations(self, observations):
         self.last_bev = observations
         return self.rep(observations)
+
+    def step_async(self, actions):
+        """Start the inner vector env's step (training.vector.start_step); :meth:`step_wait` encodes its BEVs."""
+        from .vector import start_step
+
+        self._wait = start_step(self.env, actions)
+
+    def step_wait(self):
+        obs, reward, term, trunc, info = self._wait()
+        self._wait = None
+        return self.observations(obs), reward, term, trunc, info

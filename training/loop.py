@@ -59,7 +59,7 @@ from .agents.base import Agent, LoopSettings
 from .device import resolve_device
 from .policy_file import policy_payload, write_policy
 from .replay import ReplayBuffer
-from .vector import WorkerDied, make_vector_env
+from .vector import WorkerDied, make_vector_env, start_step
 
 
 @dataclass
@@ -175,6 +175,13 @@ class TrainConfig:
     """Agent steps between train.csv rows."""
     progress: bool = True
     """Show a tqdm progress bar."""
+    overlap: bool = True
+    """Train while the envs simulate: each vector step is started (actions sent to the env processes or Ray actors),
+    the learner takes its gradient step meanwhile, then the step's transitions are collected and stored. The update
+    of a vector step then samples the replay as it was before that step (one vector step later than with False, the
+    order of runs made before this option); the replay ratio is the same. An in-process env (num_envs 1, executor
+    'local') cannot step during the update, but the order is the same, so the numbers do not depend on where the
+    envs run."""
     torch_threads: int = 0
     """torch CPU threads in the trainer; 0 = 1 when num_envs > 1 or executor 'ray' (OpenMP spin-waiting threads otherwise
     starve the SUMO worker processes: measured 6 vs 50+ steps/s on 2 cores), else torch's default."""
@@ -277,7 +284,7 @@ TRAIN_COLUMNS = ["step", "td_loss", "q_mean", "epsilon", "stage", "vehicles", "s
 
 
 RESUMABLE_CHANGES = ("total_steps", "device", "progress", "log_every", "checkpoint_every", "torch_threads",
-                     "keep_snapshots", "executor", "ray_address", "ray_encode")
+                     "keep_snapshots", "executor", "ray_address", "ray_encode", "overlap")
 """Fields that may differ between a checkpoint's config and the run that resumes it."""
 
 
@@ -396,6 +403,12 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
         return policy_payload(agent.export(), to_dict(cfg), method.representation.policy_fields(rep), n_actions,
                               cfg.method, cfg.control, step)
 
+    def learn() -> bool:
+        """Whether this vector step takes a gradient step: past learning_starts with a batch in the replay (the
+        agent's own update / target schedule decides the rest; each loss keeps its latest value, e.g. SAC's actor
+        and alpha losses come every 2nd gradient step)."""
+        return step >= cfg.learning_starts and buffer.size >= cfg.batch_size
+
     # the loop
     obs, _ = envs.reset(seed=int(rng.integers(0, 2**30)))
     n = cfg.num_envs
@@ -418,7 +431,12 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
             eps = agent.exploration(step)
             actions = agent.act(obs, rng, step) if step >= cfg.learning_starts else rng.integers(0, n_actions, n)
             c1 = clock()
-            next_obs, reward, term, trunc, info = envs.step(actions)
+            wait = start_step(envs, actions)
+            t_update = 0.0
+            if cfg.overlap and learn():  # while the envs simulate (TrainConfig.overlap)
+                last.update(agent.update(buffer, rng) or {})
+                t_update = clock() - c1
+            next_obs, reward, term, trunc, info = wait()
             c2 = clock()
             valid = ~prev_done  # NEXT_STEP autoreset: the step after an ending only resets that env
             if valid.any():
@@ -457,15 +475,13 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
             prev_done = term | trunc
             obs = next_obs
             c3 = clock()
-            if step >= cfg.learning_starts and buffer.size >= cfg.batch_size:
-                # the agent's own gradient / target schedule; each loss keeps its latest value (SAC's actor
-                # and alpha losses come every 2nd gradient step)
+            if not cfg.overlap and learn():
                 last.update(agent.update(buffer, rng) or {})
             c4 = clock()
             times["act"] += c1 - c0
-            times["env_and_encode"] += c2 - c1
+            times["env_and_encode"] += c2 - c1 - t_update
             times["store"] += c3 - c2
-            times["update"] += c4 - c3
+            times["update"] += c4 - c3 + t_update
             if bar is not None:
                 bar.update(int(valid.sum()))
             if step >= next_log:

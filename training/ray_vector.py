@@ -5,8 +5,9 @@
 under both executors:
 
 * ``reset(seed=s)`` seeds env i with ``s + i`` (a list: one seed each); later resets draw from each env's own RNG.
-* ``step(actions)`` submits every actor's step, then waits for all (the envs step in parallel). Autoreset is
-  gymnasium's NEXT_STEP, as the AsyncVectorEnv worker does it: the step after an env's episode ended only resets
+* ``step(actions)`` submits every actor's step, then waits for all (the envs step in parallel); ``step_async`` and
+  ``step_wait`` split it, so that the trainer can update while the actors simulate (``TrainConfig.overlap``).
+  Autoreset is gymnasium's NEXT_STEP, as the AsyncVectorEnv worker does it: the step after an env's episode ended only resets
   that env (its action ignored; reward 0, not terminated, not truncated, the reset's info).
 * ``info`` is merged as gymnasium's vector envs merge it (``VectorEnv._add_info``: each key an array over the envs,
   ``_key`` its mask; nested dicts nested).
@@ -111,6 +112,7 @@ class RayVectorEnv(gym.vector.VectorEnv):
         self.num_envs = int(num_envs)
         self.encodes = bool(encode)
         self.closed = False
+        self._pending = None  # the refs of a step submitted by step_async, until step_wait
         self._stack = ExitStack()
         self.actors: list = []
         self.seeds: list[int | None] = [None] * self.num_envs
@@ -192,9 +194,23 @@ class RayVectorEnv(gym.vector.VectorEnv):
         return obs, infos
 
     def step(self, actions):
+        self.step_async(actions)
+        return self.step_wait()
+
+    def step_async(self, actions):
+        """Submit every actor's step; the actors simulate while the caller goes on (:meth:`step_wait` collects)."""
         self._assert_open()
+        if self._pending is not None:
+            raise RuntimeError("step_async() called twice without step_wait()")
         acts = list(gym.vector.utils.iterate(self.action_space, actions))
-        results = self._get([a.step.remote(act) for a, act in zip(self.actors, acts)], "step")
+        self._pending = [a.step.remote(act) for a, act in zip(self.actors, acts)]
+
+    def step_wait(self):
+        self._assert_open()
+        if self._pending is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        refs, self._pending = self._pending, None
+        results = self._get(refs, "step")
         infos = {}
         for i, r in enumerate(results):
             infos = self._add_info(infos, r[4], i)

@@ -29,6 +29,18 @@ def _make_env(kwargs: dict, parent_pid: int | None):
     return thunk
 
 
+def start_step(envs, actions):
+    """Start one vector step of ``envs`` and return the function that waits for it (it returns ``step``'s 5-tuple).
+
+    Envs in other processes (gymnasium's AsyncVectorEnv here, Ray actors in training/ray_vector.py) simulate while
+    the caller works, e.g. on a gradient update (``TrainConfig.overlap``); an in-process env steps when waited for.
+    """
+    if hasattr(envs, "step_async"):
+        envs.step_async(actions)
+        return envs.step_wait
+    return lambda: envs.step(actions)
+
+
 def make_vector_env(kwargs: dict, num_envs: int, executor: str = "local", address: str = "", encode: dict | None = None):
     """num_envs sumo_bev envs (``sumo_bev.make(**kwargs)``).
 
@@ -91,7 +103,15 @@ class GuardedVectorEnv(gym.vector.VectorWrapper):
         return obs, info
 
     def step(self, actions):
-        out = self._guard("step", lambda: self.env.step(actions))
+        self.step_async(actions)
+        return self.step_wait()
+
+    def step_async(self, actions):
+        """Send every worker its action; the workers step while the caller goes on (:meth:`step_wait` collects)."""
+        self._guard("step", lambda: self.env.step_async(actions))
+
+    def step_wait(self):
+        out = self._guard("step", self.env.step_wait)
         self._note_seeds(out[4])
         return out
 
