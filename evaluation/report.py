@@ -26,7 +26,8 @@ from .pipeline.profiles import load_profile, profile_names
 from .protocol import gif_name
 
 METRIC_TITLES = {"crash_pct": "crash %", "success_pct": "success %", "red_light_pct": "red-light passing %"}
-STAGE_NAMES = {"dataset": "dataset", "vae": "VAEs", "figures": "Fig. 9", "rl": "agents", "eval": "Tables I-III",
+STAGE_NAMES = {"dataset": "dataset", "vae": "VAEs", "figures": "Fig. 9", "rl": "agents",
+               "select": "snapshot selection", "eval": "Tables I-III",
                "generalise": "Table IV", "record": "recordings"}
 
 

@@ -73,6 +73,17 @@ def select(run, scenario: str | None = None, aggressive: float | None = None, ve
     train_cfg = read_policy_file(cands[-1][1])["config"] or {}
     scenario = scenario or train_cfg.get("scenario") or "intersection5"
     aggressive = float(train_cfg.get("aggressive", 0.2) if aggressive is None else aggressive)
+    common = {"run": str(run), "scenario": str(scenario), "aggressive": aggressive}
+    if len(cands) == 1:  # nothing to choose from (e.g. a run shorter than its checkpoint interval): no episodes
+        label, path, step = cands[0]
+        with replacing(run / "policy_selected.pt") as tmp:
+            shutil.copyfile(path, tmp)
+        out = {**common, "vehicles": sorted(int(v) for v in vehicles), "runs": 0, "episodes": 0, "seed_base": seed_base,
+               "rule": "a single candidate: taken without evaluation",
+               "candidates": [{"label": label, "file": str(path), "step": step}],
+               "selected": label, "selected_file": str(path), "copied_to": str(run / "policy_selected.pt")}
+        write_json(run / "selection.json", out)
+        return out
     res = evaluate([str(p) for _, p, _ in cands], run / "selection", scenario=scenario, vehicles=vehicles, runs=runs,
                    episodes=episodes, aggressive=aggressive, labels=[lb for lb, _, _ in cands], seed_base=seed_base,
                    title=f"Snapshot selection of {run} on validation seeds", **kw)
@@ -84,7 +95,7 @@ def select(run, scenario: str | None = None, aggressive: float | None = None, ve
     best = max(scored, key=lambda c: (c["success_pct"], -c["crash_pct"], c["order"]))
     with replacing(run / "policy_selected.pt") as tmp:
         shutil.copyfile(best["file"], tmp)
-    out = {"run": str(run), "scenario": str(scenario), "aggressive": aggressive, "vehicles": sorted({int(r["vehicles"]) for r in res["summary"]}),
+    out = {**common, "vehicles": sorted({int(r["vehicles"]) for r in res["summary"]}),
            "runs": runs, "episodes": episodes,
            "seed_base": seed_base, "rule": "highest mean success %, then fewer crashes, then the later step",
            "candidates": [{k: v for k, v in c.items() if k != "order"} for c in scored],
@@ -111,7 +122,9 @@ def main(argv=None) -> int:
         return 2
     for c in out["candidates"]:
         mark = "  <- selected" if c["label"] == out["selected"] else ""
-        print(f"{c['label']:>16}  success {c['success_pct']:6.2f} %  crash {c['crash_pct']:6.2f} %{mark}")
+        score_text = (f"success {c['success_pct']:6.2f} %  crash {c['crash_pct']:6.2f} %" if "success_pct" in c
+                      else "(the only candidate)")
+        print(f"{c['label']:>16}  {score_text}{mark}")
     print(f"copied {out['selected_file']} to {out['copied_to']}")
     return 0
 

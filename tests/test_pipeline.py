@@ -54,6 +54,33 @@ def test_cpu_profile_plan_covers_every_experiment_in_a_useful_order(tmp_path):
         assert keys.index(f"record/{sc}/ours") < first_pixel
 
 
+def test_table_agents_keep_snapshots_and_the_tables_evaluate_the_one_chosen_on_validation_seeds(tmp_path):
+    import dataclasses
+
+    prof = dataclasses.replace(load_profile("cpu"), snapshots=3, select_episodes=7)
+    units = plan(prof, tmp_path)
+    keys = [u.key for u in units]
+    by = {u.key: u for u in units}
+    for sc in prof.scenarios:
+        for m in prof.table_methods:
+            for s in prof.seeds:
+                agent, sel = by[f"rl/{sc}/{m}/seed{s}"], by[f"select/{sc}/{m}/seed{s}"]
+                assert agent.args["config"]["keep_snapshots"] == 3
+                assert sel.deps == [agent.key] and sel.args["run"] == agent.args["out"]
+                assert sel.args["episodes"] == 7 and sel.args["vehicles"] == prof.eval_vehicles
+                assert keys.index(sel.key) == keys.index(agent.key) + 1   # chosen as soon as its agent is done
+        ev = by[f"eval/{sc}/ours"]
+        assert ev.deps == [f"select/{sc}/ours/seed{s}" for s in prof.seeds]
+        assert all(p.endswith("policy_selected.pt") for p in ev.args["policies"])
+        assert by[f"record/{sc}/ours"].args["policies"][0].endswith("seed0/policy_selected.pt")
+    # the curves' own agents (not in the tables) are not selected; the shipped cpu profile (its published run) selects none
+    assert "select/roundabout/ours_half/seed0" not in by and "keep_snapshots" not in by["rl/roundabout/ours_half/seed0"].args["config"]
+    assert not [k for k in (u.key for u in plan(load_profile("cpu"), tmp_path)) if k.startswith("select/")]
+    assert load_profile("paper").snapshots > 0 and load_profile("demo").snapshots > 0
+    with pytest.raises(ValueError, match="snapshots"):
+        dataclasses.replace(prof, snapshots=-1).validate()
+
+
 def test_profiles_survive_their_yaml_and_bad_methods_are_named(tmp_path):
     for name in profile_names():
         prof = load_profile(name)

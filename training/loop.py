@@ -168,9 +168,10 @@ class TrainConfig:
     """Agent steps between checkpoints."""
     save_replay: bool = False
     """Also snapshot the replay buffer with each checkpoint (replay.npz)."""
-    keep_snapshots: int = 0
+    keep_snapshots: int = 5
     """Also keep the greedy network of the last N checkpoints as snapshots/step_NNNNNNNNN.pt (policy.pt's format), to
-    choose the policy among them on validation seeds afterwards (python -m evaluation.select); 0 = keep none."""
+    choose the policy among them on validation seeds afterwards (python -m evaluation.select; the pipeline does it
+    for every table agent); 0 = keep none."""
     log_every: int = 1_000
     """Agent steps between train.csv rows."""
     progress: bool = True

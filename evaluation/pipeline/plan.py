@@ -111,7 +111,7 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
             Unit(f"vae/{name}", "vae", {"profile": profile.vae_profile, "over": over, "out": str(root / "vae" / name)},
                  deps=["dataset"]))
 
-    def agent(scenario, label, method, seed, control, sub="rl", encoder_vae=None) -> Unit:
+    def agent(scenario, label, method, seed, control, sub="rl", encoder_vae=None, table=False) -> Unit:
         from training.methods import get as get_method
 
         rep = get_method(method).representation
@@ -126,6 +126,8 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
                "total_steps": profile.rl_steps, "num_envs": profile.num_envs, "seed": seed,
                "aggressive": profile.aggressive.get(scenario, 0.2), "device": device,
                "curriculum": [dict(s) for s in profile.curriculum]}
+        if profile.snapshots and table:  # the tables' agents: snapshots to choose from (Profile.snapshots)
+            cfg["keep_snapshots"] = profile.snapshots
         return Unit(f"{sub}/{scenario}/{label}/seed{seed}", "rl",
                     {"config_file": profile.rl_config, "config": cfg,
                      "out": str(root / sub / scenario / label / f"seed{seed}")}, deps=deps)
@@ -135,7 +137,7 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
     for seed in profile.seeds:  # seed-major: every method gets its first seed before any gets its second
         for scenario in profile.scenarios:
             for m in profile.table_methods:
-                table_rl.append(agent(scenario, m, m, seed, profile.control))
+                table_rl.append(agent(scenario, m, m, seed, profile.control, table=True))
             for m in curve_methods:
                 if curve_sub != "rl" or m not in profile.table_methods:
                     curve_rl.append(agent(scenario, m, m, seed, profile.curve_control, curve_sub))
@@ -150,12 +152,23 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
                                                        "out": str(root / "figures" / "latent")},
                           deps=["dataset", f"vae/{full}"]))
     pixel = lambda u: learns_from_pixels(u.args["config"]["method"])  # noqa: E731
+    ev_env = eval_env(profile)
+    # the snapshot selection of every table agent on validation seeds (Profile.snapshots), right after it
+    selections = {}
+    if profile.snapshots:
+        for u in table_rl:
+            c = u.args["config"]
+            selections[u.key] = Unit("select/" + u.key.split("/", 1)[1], "select",
+                                     {"run": u.args["out"], "scenario": c["scenario"], "aggressive": c["aggressive"],
+                                      "vehicles": profile.eval_vehicles, "episodes": profile.select_episodes,
+                                      "control": profile.control, "device": device, "workers": profile.workers,
+                                      "env": ev_env}, deps=[u.key], slots=max(1, profile.workers))
+    with_selection = lambda us: [x for u in us for x in (u, selections.get(u.key)) if x is not None]  # noqa: E731
     # the cheap agents first (frozen-VAE states) and their tables; the pixel methods' agents after them
-    units += [u for u in table_rl if not pixel(u)] + later_vaes
+    units += with_selection([u for u in table_rl if not pixel(u)]) + later_vaes
 
     # evaluations (before the curves' agents, so the tables come first): one unit per scenario x row, all rows of
     # a table in one folder (the scheduler runs one unit per folder at a time)
-    ev_env = eval_env(profile)
     ev_common = {"runs": profile.eval_runs, "episodes": profile.eval_episodes, "vehicles": profile.eval_vehicles,
                  "control": profile.control, "device": device, "workers": profile.workers, "seeds_as_runs": True,
                  "env": ev_env}
@@ -166,8 +179,9 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
     def table_rows(trained_on: str) -> list[tuple[str, list[str], list[str]]]:
         """(label, policies, units they need) of every table row: references, then one policy per seed of a method."""
         rows = [(r, [r], []) for r in profile.references]
-        return rows + [(m, [str(root / "rl" / trained_on / m / f"seed{s}" / "policy.pt") for s in profile.seeds],
-                        [f"rl/{trained_on}/{m}/seed{s}" for s in profile.seeds]) for m in profile.table_methods]
+        stage, policy = ("select", "policy_selected.pt") if profile.snapshots else ("rl", "policy.pt")
+        return rows + [(m, [str(root / "rl" / trained_on / m / f"seed{s}" / policy) for s in profile.seeds],
+                        [f"{stage}/{trained_on}/{m}/seed{s}" for s in profile.seeds]) for m in profile.table_methods]
 
     for trained_on, scenario, kind in targets:
         folder = root / "eval" / ("generalise" if kind == "generalise" else scenario)
@@ -190,7 +204,7 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
                                    "env": ev_env, "aggressive": profile.aggressive.get(scenario, 0.2),
                                    "record": profile.record, "out": str(root / "eval" / f"recordings_{scenario}"),
                                    "generalise": False}, deps=deps[:1]))
-    units += [u for u in table_rl if pixel(u)] + [u for u in curve_rl if pixel(u)]
+    units += with_selection([u for u in table_rl if pixel(u)]) + [u for u in curve_rl if pixel(u)]
     return units
 
 
@@ -223,7 +237,7 @@ def is_done(unit: Unit, binaries: bool = True) -> bool:
     binaries=False: without the model files (``vae.pt``, ``policy.pt``), which a published copy of a run leaves out:
     whether the unit finished, as its records (summaries, results) tell."""
     a = unit.args
-    out = Path(a.get("out", ""))
+    out = Path(a.get("out", a.get("run", "")))
     if unit.kind == "dataset":
         mp = out / "manifest.json"
         return mp.is_file() and int(json.loads(mp.read_text()).get("frames", 0)) >= int(a["config"]["frames"])
@@ -240,6 +254,8 @@ def is_done(unit: Unit, binaries: bool = True) -> bool:
             have = {(r["method"], int(r["vehicles"]), int(r["run"])) for r in csv.DictReader(f)}
         labels = [label] if label else [_label_of(p) for p in a["policies"]]
         return all((lb, int(v), r) in have for lb in labels for v in a["vehicles"] for r in range(int(a["runs"])))
+    if unit.kind == "select":
+        return (not binaries or (out / "policy_selected.pt").is_file()) and (out / "selection.json").is_file()
     if unit.kind == "latent":
         return (out / "latent_violin.png").is_file() and (out / "latent_traversal.png").is_file()
     raise ValueError(f"unknown unit kind {unit.kind!r}")

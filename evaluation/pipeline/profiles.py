@@ -67,6 +67,14 @@ class Profile:
     """Recorded evaluation episodes per table method and scenario (GIFs, 100 vehicles)."""
     workers: int = 2
     """Parallel processes of the dataset builder and of each evaluation."""
+    snapshots: int = 5
+    """Policy snapshots each table agent keeps (``TrainConfig.keep_snapshots``: the greedy networks of its last N
+    checkpoints); a ``select/...`` unit then chooses one of them and ``policy.pt`` on validation seeds
+    (:func:`evaluation.select.select`: the same rule for every method) and the tables evaluate the chosen
+    ``policy_selected.pt``. 0 = no selection: the tables evaluate ``policy.pt`` (the ``cpu`` profile's published run
+    was made so)."""
+    select_episodes: int = 20
+    """Validation episodes per candidate and vehicle count (``eval_vehicles``, one run) of the snapshot selection."""
     references: list[str] = field(default_factory=lambda: ["rule", "autopilot", "always_brake"])
     """Reference rows of every table (privileged drivers = ceiling, always_brake = floor)."""
     rl_config: str = ""
@@ -97,6 +105,8 @@ class Profile:
         for key, methods in named.items():
             unknown = [m for m in methods if m not in METHODS]
             need(not unknown, where, key, f"unknown method(s) {unknown} (known: {', '.join(METHODS)})")
+        need(self.snapshots >= 0 and self.select_episodes >= 1, where, "snapshots/select_episodes",
+             "snapshots must be >= 0 and select_episodes >= 1")
         need(bool(self.fraction_method) or not (self.fractions or self.fraction_baselines), where, "fraction_method",
              "names the method trained on each of `fractions`' VAEs: set it with `fractions`")
 

@@ -78,6 +78,15 @@ def _run_evaluate(a: dict):
     return {"units_run": res["units_run"], "gifs": len(res.get("gifs") or [])}
 
 
+def _run_select(a: dict):
+    from evaluation.select import select
+
+    out = select(a["run"], a["scenario"], a["aggressive"], a["vehicles"], runs=1, episodes=a["episodes"],
+                 control=a["control"], device=a["device"], workers=a["workers"], threads=1, progress=False,
+                 env=a.get("env") or None)
+    return {"selected": out["selected"], "candidates": len(out["candidates"])}
+
+
 def _run_latent(a: dict):
     from training.latent import make_figures
 
@@ -208,7 +217,8 @@ def unit_resources(unit: Unit, device: str = "auto", max_cpus: float | None = No
     node's CPUs, so that every unit fits on some node); ``num_gpus`` 1 for a VAE or an agent that trains on a GPU
     (device ``cuda``, or ``auto`` on a cluster with ``gpus``), else 0."""
     a = unit.args
-    cpus = {"dataset": a.get("workers"), "evaluate": a.get("workers"), "rl": (a.get("config") or {}).get("num_envs"),
+    cpus = {"dataset": a.get("workers"), "evaluate": a.get("workers"), "select": a.get("workers"),
+            "rl": (a.get("config") or {}).get("num_envs"),
             "vae": (a.get("over") or {}).get("threads")}.get(unit.kind)
     cpus = max(1, int(cpus or 1))
     if max_cpus:

@@ -34,6 +34,8 @@ curriculum:
 - {vehicles: 100, steps: 0}
 num_envs: 1
 jobs: 3
+# the published run (docs/results/reproduce/cpu) evaluated each agent's last policy.pt: no snapshot selection
+snapshots: 0
 eval_runs: 3
 eval_episodes: 30
 rl_config: training/configs/cpu_drive.yaml
