@@ -5,7 +5,8 @@
 vae      CPU-profile VAE training img/s with the real loader vs tensors in memory; encoder latency.
 agent    closed-loop training speed of ``ours`` on intersection5 at 100 vehicles: agent
          decisions/s, simulated seconds per wall second against raw libsumo with the same
-         options, and where the time goes (shares of the 1-env run).
+         options, and where the time goes (shares of the 1-env run); overlap on / off (2 envs) and the
+         traced state graph against eager encoding, each in the same run.
 ray      the same short training of ``ours`` with 2 envs through the local vector env and through Ray actors
          (training/ray_vector.py), in alternating blocks of one run: decisions/s of each and their ratio.
 methods  the cost of each method of :data:`COST_METHODS` (ours, dqn_cnn_e2e, sac_ae, curl):
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -99,11 +101,73 @@ def agent_section(args) -> dict:
             log(f"agent: {n} env(s): {summary['steps_per_s']:.1f} steps/s, {summary['sim_s_per_s']:.1f} sim s/s")
         out["sim_s_per_s"] = max(sims.values())
         out["sim_over_raw"] = round(out["sim_s_per_s"] / out["raw_sim_s_per_s"], 3)
+        out["overlap"] = _overlap_pairs(enc, tmp, max(200, args.steps // 5), max(2, args.blocks // 2))
+        out["state_encoding"] = _state_encoding(enc)
         out["decision_s"] = EnvConfig().decision_s
         out["note"] = ("untrained CPU-profile VAE (speed only), hazard on, control 'speed' (no sublane model), default "
-                       "decision interval and trainer settings; sim_s_per_s = the best of 1, 2 and 4 envs; raw = one "
-                       "libsumo process with the same options, same run; shares from the 1-env run")
+                       "decision interval and trainer settings (overlap on); sim_s_per_s = the best of 1, 2 and 4 envs; "
+                       "raw = one libsumo process with the same options, same run; shares from the 1-env run; overlap: "
+                       "2-env runs with TrainConfig.overlap on and off in alternating order; state_encoding: the "
+                       "trainer's traced state graph against the same modules layer by layer")
     return out
+
+
+OVERLAP_ENVS = 2
+"""Env processes of the overlap comparison (TrainConfig.overlap: the gradient step while the envs simulate)."""
+
+
+def _overlap_pairs(enc: Path, tmp: Path, steps: int, pairs: int) -> dict:
+    """decisions/s of the same short 2-env training with overlap on and off, in alternating order, ``pairs`` times;
+    the median of the per-pair ratios."""
+    import statistics
+
+    rates: dict[bool, list[float]] = {True: [], False: []}
+    ratios = []
+    for k in range(pairs):
+        pair = {}
+        for ov in ((True, False) if k % 2 == 0 else (False, True)):
+            summary, _ = _timed_run("ours", enc, steps, OVERLAP_ENVS, tmp / f"overlap{k}{ov}", overlap=ov)
+            pair[ov] = summary["steps_per_s"]
+            rates[ov].append(round(summary["steps_per_s"], 1))
+        ratios.append(pair[True] / pair[False])
+        log(f"agent: overlap pair {k + 1}/{pairs}: on {pair[True]:.1f}, off {pair[False]:.1f} decisions/s")
+    return {"num_envs": OVERLAP_ENVS, "decisions_per_run": steps, "decisions_per_s_on": rates[True],
+            "decisions_per_s_off": rates[False], "on_over_off": round(statistics.median(ratios), 3)}
+
+
+def _state_encoding(enc: Path, reps: int = 40) -> dict:
+    """ms per batch of the frozen VAE's state (encoder mu + hazard, ``ours``) as the trainer runs it (one traced
+    TorchScript graph) and layer by layer (eager), interleaved, one torch thread, at the vector sizes of the section;
+    medians and the median of the per-pair ratios."""
+    import statistics
+
+    import numpy as np
+    import torch
+
+    from training.latent_env import FrozenRepresentation
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        rep = FrozenRepresentation(enc, use_hazard=True)
+        out = {"threads": 1}
+        for b in AGENT_ENVS:
+            x = np.random.default_rng(b).integers(0, 256, (b, 11, 64, 64), dtype=np.uint8)
+            for _ in range(5):
+                rep.encode(x), rep.encode_eager(x)
+            pairs = []
+            for _ in range(reps):
+                t0 = time.perf_counter()
+                rep.encode(x)
+                t1 = time.perf_counter()
+                rep.encode_eager(x)
+                pairs.append((t1 - t0, time.perf_counter() - t1))
+            out[f"traced_ms_b{b}"] = round(1e3 * statistics.median(p[0] for p in pairs), 3)
+            out[f"eager_ms_b{b}"] = round(1e3 * statistics.median(p[1] for p in pairs), 3)
+            out[f"eager_over_traced_b{b}"] = round(statistics.median(p[1] / p[0] for p in pairs), 3)
+        return out
+    finally:
+        torch.set_num_threads(threads)
 
 
 COST_METHODS = ("ours", "dqn_cnn_e2e", "sac_ae", "curl")
