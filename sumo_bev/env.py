@@ -32,6 +32,7 @@ from .ego import EgoState, action_table, pure_pursuit, step_bicycle
 from .events import EventDetector, leader_gap
 from .geometry import Boxes, front_from_centre, wrap_angle
 from .netmap import NetMap
+from .outcomes import STAND_SPEED, outcome_cause
 from .raster import BEVRenderer
 from .scenario import Scenario, load
 from .traffic import check_capacity, start_traffic
@@ -175,7 +176,8 @@ class SumoBEVEnv(gym.Env):
         self.steps = 0
         self.decisions = 0
         self._active, self._ended, self._closed = True, False, False
-        self.episode_stats = {"red_lights": 0, "collisions": 0}
+        self._moved_step = 0  # the SUMO step after which the ego last moved (STAND_SPEED or faster)
+        self.episode_stats = {"red_lights": 0, "yellow_lights": 0, "collisions": 0}
         obs = self._render_obs(self.renderer)
         info = self._info(None, {})
         return obs, info
@@ -227,16 +229,18 @@ class SumoBEVEnv(gym.Env):
         accel_cmd, steer_cmd = self.actions[a]
         total = dict.fromkeys(REWARD_TERMS, 0.0)
         red_tls: list[str] = []
+        yellow_tls: list[str] = []
         for _ in range(self.action_repeat):
             ev, terms, ego_removed = self._sim_step(float(accel_cmd), float(steer_cmd))
             for k, v in terms.items():
                 total[k] += v
             red_tls += ev.red_light_tls
+            yellow_tls += ev.yellow_light_tls
             terminated = ev.collision or ev.goal_reached or (ev.off_road and self.cfg.terminate_off_road)
             truncated = (not terminated) and (self.steps >= self.max_steps or ego_removed)
             if terminated or truncated:
                 break
-        ev.red_light_tls, ev.red_light = red_tls, bool(red_tls)
+        ev.red_light_tls, ev.red_light, ev.yellow_light_tls = red_tls, bool(red_tls), yellow_tls
         self.decisions += 1
         reward = float(sum(total.values()))
         if terminated or truncated:
@@ -244,6 +248,8 @@ class SumoBEVEnv(gym.Env):
         obs = self._render_obs(self.renderer)
         info = self._info(ev, total)
         info["ego_removed_by_sumo"] = ego_removed
+        if terminated or truncated:  # why it ended (sumo_bev.outcomes; read once, from the state at the end)
+            info["outcome_cause"] = outcome_cause(self, ev, bool(terminated), ego_removed)
         return obs, reward, bool(terminated), bool(truncated), info
 
     def _sim_step(self, accel_cmd: float, steer_cmd: float):
@@ -274,6 +280,8 @@ class SumoBEVEnv(gym.Env):
             else:
                 after, ego_removed = before, True
         self.ego = after
+        if after.speed >= STAND_SPEED:
+            self._moved_step = self.steps + 1
         self._observe()
         if self.traffic.tc.monitor_red:
             self.traffic.monitor_red(self._ids, tls_before, self.bridge.time())
@@ -282,8 +290,13 @@ class SumoBEVEnv(gym.Env):
         ego_removed = ego_removed or not self.bridge.ego_in_sim(self._ids)
         self.steps += 1
         self.episode_stats["red_lights"] += len(ev.red_light_tls)
+        self.episode_stats["yellow_lights"] += len(ev.yellow_light_tls)
         self.episode_stats["collisions"] += int(ev.collision)
         return ev, self._reward_terms(after, ev), ego_removed
+
+    def standing_s(self) -> float:
+        """Seconds since the ego last moved at STAND_SPEED or faster (or since the reset)."""
+        return (self.steps - self._moved_step) * self.dt
 
     def _reward_terms(self, s: EgoState, ev) -> dict:
         """Reward of one SUMO step: rates times the step's seconds, penalties per event (RewardConfig)."""

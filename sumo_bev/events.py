@@ -27,6 +27,8 @@ class Events:
     collided_with: list[str] = field(default_factory=list)
     red_light: bool = False
     red_light_tls: list[str] = field(default_factory=list)
+    yellow_light_tls: list[str] = field(default_factory=list)
+    """Signals whose stop line the ego crossed on yellow (no penalty; counted for the outcome tables)."""
     route_distance: float = 0.0
     off_route: bool = False
     progress: float = 0.0
@@ -35,7 +37,8 @@ class Events:
 
     def as_dict(self) -> dict:
         return {"collision": self.collision, "collided_with": list(self.collided_with), "red_light": self.red_light,
-                "red_light_tls": list(self.red_light_tls), "route_distance": self.route_distance,
+                "red_light_tls": list(self.red_light_tls),
+                "yellow_light_tls": list(self.yellow_light_tls), "route_distance": self.route_distance,
                 "off_route": self.off_route, "progress": self.progress, "goal_reached": self.goal_reached,
                 "off_road": self.off_road}
 
@@ -81,11 +84,14 @@ def collisions(ego_pose, ego_length: float, ego_width: float, others: Boxes, ids
     return [ids[i] for i in cand[hit]]
 
 
-def red_crossings(nm: NetMap, front_before, front_after, tls_states: dict[str, str], next_edge_of) -> list[str]:
+def red_crossings(nm: NetMap, front_before, front_after, tls_states: dict[str, str], next_edge_of,
+                  yellow: list | None = None) -> list[str]:
     """Signals whose red stop line the front bumper crossed moving forward from `front_before` to `front_after`.
 
     next_edge_of(edge_id) gives the route edge after `edge_id` (None if not on the route);
     the state of the links toward it decides: the crossing is red when all of them are red.
+    yellow: if given, the signals crossed on yellow (every link toward the next edge red or yellow,
+    at least one yellow) are appended to it.
     """
     if len(nm.stop_lanes) == 0:
         return []
@@ -106,6 +112,8 @@ def red_crossings(nm: NetMap, front_before, front_after, tls_states: dict[str, s
         chars = [s[ln.index] for s, ln in zip(states, links) if ln.index < len(s)]
         if chars and all(c in "rR" for c in chars):
             out.append(links[0].tls)
+        elif yellow is not None and chars and all(c in "rRyY" for c in chars):
+            yellow.append(links[0].tls)
     return out
 
 
@@ -131,7 +139,8 @@ class EventDetector:
         ev = Events()
         ev.collided_with = collisions(ego_pose, ego_length, ego_width, others, other_ids)
         ev.collision = bool(ev.collided_with)
-        ev.red_light_tls = red_crossings(self.nm, front_before, front_after, tls_states_before, self.next_edge)
+        ev.red_light_tls = red_crossings(self.nm, front_before, front_after, tls_states_before, self.next_edge,
+                                         ev.yellow_light_tls)
         ev.red_light = bool(ev.red_light_tls)
         d, s, self._seg = self.route.project(ego_pose[:2], self._seg)
         ev.route_distance, ev.progress = d, s

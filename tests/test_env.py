@@ -261,7 +261,7 @@ def test_reset_works_after_every_kind_of_ending(make_env):
     # after each ending a reset gives a fresh, working episode
     for seed in (5, 6):
         obs, info = env.reset(seed=seed)
-        assert info["step"] == 0 and info["episode_stats"] == {"red_lights": 0, "collisions": 0}
+        assert info["step"] == 0 and info["episode_stats"] == {"red_lights": 0, "yellow_lights": 0, "collisions": 0}
         assert env.observation_space.contains(obs)
         _, _, term, trunc, info = env.step(S_COAST)
         assert not (term or trunc) and info["step"] == 1
