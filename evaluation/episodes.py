@@ -202,7 +202,8 @@ def run_episode(env, policy, seed: int, vehicles: int, aggressive: float, on_res
             "off_road": int(bool(ev.get("off_road"))), "red_lights": int(stats.get("red_lights", 0)),
             "red_light": int(stats.get("red_lights", 0) > 0), "timeout": int(bool(trunc and not term)),
             "ego_removed": int(bool(info.get("ego_removed_by_sumo", False))),
-            "progress_m": round(float(ev.get("progress", 0.0)), 3)}
+            "progress_m": round(float(ev.get("progress", 0.0)), 3),
+            "yellow_lights": int(stats.get("yellow_lights", 0)), "cause": str(info.get("outcome_cause", ""))}
 
 
 # worker-process side (evaluation.pool, spawn)
@@ -256,7 +257,7 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
              record_scale: int = 2, workers: int = 1, threads: int | None = None, progress: bool = True,
              on_reset=None, style: str = "separate", title: str = "", extra_config: dict | None = None,
              seed_base: int = EVAL_SEED_BASE, seeds_as_runs: bool = False, acts=None, executor: str = "local",
-             ray_address: str | None = None) -> dict:
+             ray_address: str | None = None, pairs=None) -> dict:
     """Run the protocol (:mod:`evaluation.evaluate` describes it); returns {'units_run', 'episodes_run', 'results',
     'summary', 'out', 'gifs', 'seconds', 'control'}.
 
@@ -274,6 +275,8 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
     `workers` Ray actors, :mod:`evaluation.ray_pool`, on the cluster at ray_address or on a local Ray with
     `workers` CPUs). The executor changes neither the numbers nor the protocol: a folder started with one
     resumes with the other.
+    pairs: extra row pairs "A,B" for the paired-difference table (evaluation.tables.default_pairs; kept in
+    config.json's ``pairs``, not a protocol setting).
     """
     vehicles = parse_vehicles(vehicles)
     if runs < 1 or not 1 <= episodes <= RUN_STRIDE:
@@ -327,6 +330,9 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
            "vehicles": vehicles, "runs": int(runs), "device": device, "record": int(record),
            "record_every": int(record_every), "policies": descs, "seeds_as_runs": bool(seeds_as_runs),
            **(extra_config or {})}
+    from .tables import parse_pair
+
+    new_pairs = [",".join(parse_pair(p)) for p in (pairs or [])]
 
     # resume: same protocol, same policy per label
     cfg_path = out / "config.json"
@@ -348,6 +354,9 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
         cfg["policies"] = descs + [p for key, p in oldp.items() if key[0] not in methods]
         cfg["vehicles"] = sorted(set(vehicles) | set(old.get("vehicles", [])))
         cfg["runs"] = max(int(runs), int(old.get("runs", 0)))
+        new_pairs = list(old.get("pairs", [])) + new_pairs
+    if new_pairs:
+        cfg["pairs"] = list(dict.fromkeys(new_pairs))
     out.mkdir(parents=True, exist_ok=True)
     write_text(cfg_path, json.dumps(cfg, indent=1, default=str) + "\n", fsync=True)
 
@@ -378,7 +387,7 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
         sort_rows(ep_rows, order)
         write_csv_atomic(out / "episodes.csv", EPISODE_COLUMNS, ep_rows)
         write_csv_atomic(out / "results.csv", RESULT_COLUMNS, results)
-        return write_summary(out, results, cfg, order, style, title)
+        return write_summary(out, results, cfg, order, style, title, episodes=ep_rows)
 
     def add(res: dict):
         label, v, run = res["key"]

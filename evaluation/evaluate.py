@@ -24,7 +24,10 @@ and more methods, vehicle counts or runs can be added later):
 * ``results.csv``: one row per method x vehicles x run (the metrics above);
 * ``summary.csv``: one row per method x vehicles (mean and std over the runs of each metric);
 * ``tables.md``: Markdown tables shaped like the paper's (rows = methods, columns = vehicle
-  counts), one per metric;
+  counts), one per metric; then why episodes end (crashes and timeouts by kind, red-light
+  passes by phase: :mod:`sumo_bev.outcomes`) and the paired differences (A - B per evaluation
+  seed in success and crash, bootstrap 95 % intervals) of ``ours`` - ``dqn_rec``, every learned
+  row - ``rule`` and each ``--pair A,B`` (also in ``paired.csv``);
 * ``config.json``: the resolved settings (policies, encoders, scenario, seeds, env overrides);
 * ``gifs/`` with ``--record N``: the first N episodes of run 0 of every method and vehicle
   count (see :mod:`evaluation.record`).
@@ -64,6 +67,9 @@ def build_parser(prog: str, description: str, default_scenario: str) -> argparse
     ap.add_argument("--seed-base", type=int, default=EVAL_SEED_BASE,
                     help=f"first evaluation seed; seeds are BASE + run * {RUN_STRIDE} + episode (default 2**30 = {EVAL_SEED_BASE}, "
                          f"disjoint from training)")
+    ap.add_argument("--pair", action="append", default=[], metavar="A,B",
+                    help="also compare rows A and B seed by seed in tables.md's paired differences (repeat for more; "
+                         "ours,dqn_rec and every learned row against rule are always there)")
     ap.add_argument("--label", action="append", help="name of the method in the tables, once per --policy (default: its method)")
     ap.add_argument("--encoder", action="append", help="VAE checkpoint to use instead of the one stored in the policy, once per --policy")
     ap.add_argument("--act", action="append", choices=["greedy", "behaviour"],
@@ -108,7 +114,7 @@ def run_cli(a, style: str = "separate", title: str = "", extra_config: dict | No
                        encoders=per["encoder"], device=a.device, record=a.record, record_every=a.record_every,
                        record_scale=a.record_scale, workers=a.workers, threads=a.threads, progress=not a.no_progress,
                        style=style, title=title, extra_config=extra_config, acts=per["act"],
-                       executor=a.executor, ray_address=a.ray_address)
+                       executor=a.executor, ray_address=a.ray_address, pairs=a.pair)
     except (ConfigError, ExecutorError, FileNotFoundError, ValueError, WorkerDied) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

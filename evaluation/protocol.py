@@ -41,7 +41,9 @@ PROTOCOL_KEYS = ("scenario", "episodes", "aggressive", "control", "env", "seeds"
 
 
 EPISODE_COLUMNS = ["method", "vehicles", "run", "episode", "seed", "reward", "steps", "length_s", "success", "crash",
-                   "off_road", "red_lights", "red_light", "timeout", "ego_removed", "progress_m"]
+                   "off_road", "red_lights", "red_light", "timeout", "ego_removed", "progress_m", "yellow_lights", "cause"]
+"""``cause``: why the episode ended (:mod:`sumo_bev.outcomes`); ``yellow_lights``: stop lines crossed on yellow.
+Both are empty in folders written before they existed (their tables say "not recorded")."""
 RESULT_COLUMNS = ["scenario", "method", "vehicles", "run", "episodes", "crash_pct", "success_pct", "red_light_pct",
                   "off_road_pct", "timeout_pct", "mean_reward", "mean_length_s", "red_lights_per_episode", "first_seed"]
 

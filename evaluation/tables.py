@@ -195,14 +195,293 @@ def render_tables(summary: list[dict], cfg: dict, methods: list[str], style: str
 
 
 def write_summary(out, results: list[dict], cfg: dict, order: list[str], style: str = "separate",
-                  title: str = "") -> list[dict]:
-    """Write ``summary.csv`` and ``tables.md`` of the evaluation folder ``out`` from its ``results`` rows and its
-    settings ``cfg`` (config.json's content); returns the summary rows."""
+                  title: str = "", episodes: list[dict] | None = None) -> list[dict]:
+    """Write ``summary.csv``, ``tables.md`` and ``paired.csv`` of the evaluation folder ``out`` from its ``results``
+    rows, its episode rows (``episodes``; None = read ``out/episodes.csv``) and its settings ``cfg`` (config.json's
+    content); returns the summary rows.
+
+    tables.md: the metric tables (:func:`render_tables`), then the outcome causes (:func:`render_causes`) and
+    the paired differences of :func:`default_pairs` (:func:`paired_differences`, also in paired.csv)."""
     from sumo_bev.atomic import write_text
-    from sumo_bev.csvio import write_csv_atomic
+    from sumo_bev.csvio import read_csv, write_csv_atomic
 
     summ = summarise(results, cfg["scenario"])
     sort_rows(summ, order)
     write_csv_atomic(Path(out) / "summary.csv", SUMMARY_COLUMNS, summ)
-    write_text(Path(out) / "tables.md", render_tables(summ, cfg, order, style, title), fsync=True)
+    if episodes is None:
+        episodes = read_csv(Path(out) / "episodes.csv")
+    methods = [m for m in order if any(s["method"] == m for s in summ)] + \
+        sorted({s["method"] for s in summ} - set(order))
+    paired = paired_differences(episodes, cfg["scenario"], default_pairs(cfg, methods))
+    text = render_tables(summ, cfg, order, style, title)
+    extra = render_causes(episodes, cfg, methods) + render_paired(paired, cfg["scenario"]) if summ else []
+    write_text(Path(out) / "tables.md", text + "\n".join(extra), fsync=True)
+    write_csv_atomic(Path(out) / "paired.csv", PAIRED_COLUMNS, paired)
     return summ
+
+
+# --------------------------------------------------------------------------------------
+# why episodes end: the outcome causes (sumo_bev.outcomes), per method x vehicles
+# --------------------------------------------------------------------------------------
+
+CAUSE_GROUPS = [
+    ("Crashes by kind", "crash_", "share of all episodes that end in each kind of crash"),
+    ("Timeouts by kind", "timeout_", "share of all episodes that reach the time limit, by what the ego did at the end"),
+]
+NOT_RECORDED = "not recorded"
+
+
+def _causes():
+    from sumo_bev.outcomes import CAUSES
+
+    return CAUSES
+
+
+def cause_breakdown(episodes: list[dict]) -> list[dict]:
+    """Per method x vehicles: episodes, how many have a recorded cause, the count of each cause, and the
+    episodes with a stop-line pass on yellow / on red (``yellow`` only where recorded)."""
+    groups: dict = {}
+    for r in episodes:
+        groups.setdefault((r["method"], int(r["vehicles"])), []).append(r)
+    out = []
+    for (method, veh), rows in groups.items():
+        rec = [r for r in rows if r.get("cause")]
+        row = {"method": method, "vehicles": veh, "episodes": len(rows), "recorded": len(rec)}
+        for c in _causes():
+            row[c] = sum(r["cause"] == c for r in rec)
+        row["other"] = len(rec) - sum(row[c] for c in _causes())
+        row["passes_yellow"] = sum(int(r["yellow_lights"] or 0) > 0 for r in rec if r.get("yellow_lights") not in (None, ""))
+        row["passes_red"] = sum(int(r["red_lights"]) > 0 for r in rows)
+        out.append(row)
+    return out
+
+
+def _count(n: int, of: int) -> str:
+    return f"{n} ({100 * n / of:.1f} %)" if of else "–"
+
+
+def render_causes(episodes: list[dict], cfg: dict, methods: list[str]) -> list[str]:
+    """Markdown: crashes by kind, timeouts by kind, stop-line passes by phase (counts and % of episodes per
+    method x vehicles); a block whose episodes.csv has no cause column says "not recorded"."""
+    from sumo_bev.outcomes import CRASH_CAUSES, TIMEOUT_CAUSES
+
+    rows = cause_breakdown(episodes)
+    sort_rows(rows, methods)
+    scen = cfg["scenario"]
+    out = []
+    if not rows:
+        return out
+    if not any(r["recorded"] for r in rows):
+        return [f"## Outcome causes ({scen})", "",
+                f"Crashes and timeouts by kind, red-light passes by phase: {NOT_RECORDED} (this folder's episodes.csv "
+                "was written before the evaluation recorded a cause per episode; see sumo_bev.outcomes).", ""]
+    partial = any(r["recorded"] < r["episodes"] for r in rows)
+    note = (f" A cell \"{NOT_RECORDED}\" counts the episodes written before the cause was recorded." if partial else "")
+    for title, prefix, caption in CAUSE_GROUPS:
+        kinds = CRASH_CAUSES if prefix == "crash_" else TIMEOUT_CAUSES
+        head = "| Method | cars | episodes | " + " | ".join(k[len(prefix):].replace("_", " ") for k in kinds) + \
+            (f" | {NOT_RECORDED}" if partial else "") + " |"
+        out += [f"## {title} ({scen})", "",
+                f"{title}: {caption} (definitions: sumo_bev.outcomes, the evaluation docs' \"Why episodes end\"); "
+                f"count (% of the cell's episodes), all runs together.{note}", "", head,
+                "|---|---|---|" + "---|" * (len(kinds) + partial)]
+        for r in rows:
+            n = r["episodes"]
+            cells = [_count(r[k], n) for k in kinds] + ([_count(n - r["recorded"], n)] if partial else [])
+            out.append(f"| {r['method']} | {r['vehicles']} | {n} | " + " | ".join(cells) + " |")
+        out.append("")
+    out += [f"## Red-light passes by phase ({scen})", "",
+            "Episodes with at least one stop-line crossing on yellow (no penalty) and on red (the red-light % of "
+            "Table III), count (% of the cell's episodes), all runs together.", "",
+            "| Method | cars | episodes | yellow | red |", "|---|---|---|---|---|"]
+    for r in rows:
+        n = r["episodes"]
+        yellow = _count(r["passes_yellow"], n) if r["recorded"] == n else NOT_RECORDED
+        out.append(f"| {r['method']} | {r['vehicles']} | {n} | {yellow} | {_count(r['passes_red'], n)} |")
+    out.append("")
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# paired comparisons: the same evaluation seeds for every method
+# --------------------------------------------------------------------------------------
+
+BOOTSTRAP_SAMPLES = 4000
+BOOTSTRAP_SEED = 0
+HEADLINE_PAIR = ("ours", "dqn_rec")
+PAIRED_COLUMNS = ["scenario", "a", "b", "vehicles", "runs", "seeds",
+                  "success_diff", "success_lo", "success_hi", "success_lo_episodes", "success_hi_episodes",
+                  "crash_diff", "crash_lo", "crash_hi", "crash_lo_episodes", "crash_hi_episodes"]
+
+
+def parse_pair(text: str) -> tuple[str, str]:
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) != 2 or not all(parts) or parts[0] == parts[1]:
+        raise ValueError(f"--pair: expected two different row labels A,B, got {text!r}")
+    return parts[0], parts[1]
+
+
+def default_pairs(cfg: dict, methods: list[str]) -> list[tuple[str, str]]:
+    """The pairs a folder's tables compare: ``HEADLINE_PAIR`` (ours, dqn_rec) where both rows exist, the pairs
+    given with ``--pair`` (config.json's ``pairs``), then every learned row against ``rule``."""
+    pairs = [HEADLINE_PAIR] if all(m in methods for m in HEADLINE_PAIR) else []
+    pairs += [parse_pair(p) for p in cfg.get("pairs", [])]
+    kinds = {p["label"]: p.get("kind") for p in cfg.get("policies", [])}
+    if "rule" in methods:
+        pairs += [(m, "rule") for m in methods if m != "rule" and kinds.get(m) == "learned"]
+    return list(dict.fromkeys(p for p in pairs if p[0] in methods and p[1] in methods))
+
+
+def _bootstrap(d: np.ndarray, rng: np.random.Generator, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bootstrap means of per-seed differences d (runs x episodes x metrics): (runs and episodes resampled,
+    episodes resampled within each run), each (samples, metrics)."""
+    r, n, _ = d.shape
+    runs = rng.integers(r, size=(samples, r))
+    eps = rng.integers(n, size=(samples, r, n))
+    both = d[runs[:, :, None], eps].mean(axis=(1, 2))
+    within = d[np.arange(r)[None, :, None], eps].mean(axis=(1, 2))
+    return both, within
+
+
+def paired_differences(episodes: list[dict], scenario: str, pairs: list[tuple[str, str]],
+                       samples: int = BOOTSTRAP_SAMPLES, seed: int = BOOTSTRAP_SEED) -> list[dict]:
+    """Per pair (A, B) and vehicle count: the mean over evaluation seeds of A's minus B's success and crash
+    (percentage points), with two bootstrap 95 % intervals (2.5th and 97.5th percentiles).
+
+    The episodes are matched by seed (every method drives the same seeds: evaluation.protocol.eval_seed).
+    ``*_lo``/``*_hi`` resample the runs, then the episodes within each drawn run: a run is one trained agent
+    per method under --seeds-as-runs (run i = training seed i), so this interval holds the spread between
+    training seeds and speaks for the method. ``*_lo_episodes``/``*_hi_episodes`` resample only the episodes
+    within each run: they speak for these agents on this traffic. Cells whose runs have different episode
+    counts, or seeds one of the rows lacks, use the seeds both have (runs of equal size only).
+    Each cell draws from its own generator seeded with ``seed`` (deterministic, independent of other cells).
+    """
+    by: dict = {}
+    for r in episodes:
+        by[(r["method"], int(r["vehicles"]), int(r["seed"]))] = r
+    out = []
+    for a, b in pairs:
+        vehicles = sorted({v for (m, v, _) in by if m == a} & {v for (m, v, _) in by if m == b})
+        for v in vehicles:
+            runs: dict = {}
+            for (m, vv, s), ra in by.items():
+                if m != a or vv != v or (b, v, s) not in by:
+                    continue
+                rb = by[(b, v, s)]
+                runs.setdefault(int(ra["run"]), []).append(
+                    (s, int(ra["success"]) - int(rb["success"]), int(ra["crash"]) - int(rb["crash"])))
+            if not runs:
+                continue
+            n = min(len(x) for x in runs.values())
+            d = np.array([[x[1:] for x in sorted(runs[k])[:n]] for k in sorted(runs)], dtype=np.float64) * 100
+            both, within = _bootstrap(d, np.random.default_rng(seed), samples)
+            mean = d.mean(axis=(0, 1))
+            row = {"scenario": scenario, "a": a, "b": b, "vehicles": v, "runs": d.shape[0], "seeds": d.shape[0] * n}
+            for j, metric in enumerate(("success", "crash")):
+                lo, hi = np.percentile(both[:, j], [2.5, 97.5])
+                lo_e, hi_e = np.percentile(within[:, j], [2.5, 97.5])
+                row.update({f"{metric}_diff": mean[j], f"{metric}_lo": lo, f"{metric}_hi": hi,
+                            f"{metric}_lo_episodes": lo_e, f"{metric}_hi_episodes": hi_e})
+            out.append(round_floats(row, 2))
+    return out
+
+
+def _ci(row: dict, metric: str, suffix: str = "") -> str:
+    lo, hi = float(row[f"{metric}_lo{suffix}"]), float(row[f"{metric}_hi{suffix}"])
+    mark = "" if lo <= 0 <= hi else " *"
+    return f"[{lo:+.1f}, {hi:+.1f}]{mark}"
+
+
+def render_paired(rows: list[dict], scenario: str, heading: str = "##") -> list[str]:
+    """Markdown table of :func:`paired_differences` rows."""
+    if not rows:
+        return []
+    out = [f"{heading} Paired differences ({scenario})", "",
+           "A − B per evaluation seed (both rows drove the same seeds), mean over the seeds in percentage points, "
+           f"with bootstrap 95 % intervals ({BOOTSTRAP_SAMPLES} resamples, fixed generator): \"runs + episodes\" "
+           "resamples the runs (one trained agent each under --seeds-as-runs), then the episodes within them — the "
+           "uncertainty about the method; \"episodes\" resamples the episodes within each run — about these agents. "
+           "* marks an interval that excludes 0. Success: positive = A succeeds more often; crash: negative = A "
+           "crashes less often.", "",
+           "| A − B | cars | seeds | success Δ | 95 % CI (runs + episodes) | 95 % CI (episodes) | crash Δ | "
+           "95 % CI (runs + episodes) | 95 % CI (episodes) |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['a']} − {r['b']} | {r['vehicles']} | {r['seeds']} | {float(r['success_diff']):+.1f} | "
+                   f"{_ci(r, 'success')} | {_ci(r, 'success', '_episodes')} | {float(r['crash_diff']):+.1f} | "
+                   f"{_ci(r, 'crash')} | {_ci(r, 'crash', '_episodes')} |")
+    out.append("")
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# the command: rebuild a folder's tables, and the paired differences of several folders
+# --------------------------------------------------------------------------------------
+
+
+def rebuild_folder(folder, pairs=()) -> list[dict]:
+    """Rewrite ``summary.csv``, ``tables.md`` and ``paired.csv`` of an evaluation folder from its ``results.csv``,
+    ``episodes.csv`` and ``config.json`` (rows in results.csv's order, the title of the tables.md there); extra
+    `pairs` ("A,B") are added to config.json's ``pairs``. Returns the folder's paired-difference rows."""
+    import json
+
+    from sumo_bev.atomic import write_text
+    from sumo_bev.csvio import read_csv
+
+    folder = Path(folder)
+    cfg_path = folder / "config.json"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"{folder}: no config.json (not an evaluation folder)")
+    cfg = json.loads(cfg_path.read_text())
+    if pairs:
+        cfg["pairs"] = list(dict.fromkeys(list(cfg.get("pairs", [])) + [",".join(parse_pair(p)) for p in pairs]))
+        write_text(cfg_path, json.dumps(cfg, indent=1, default=str) + "\n", fsync=True)
+    results = read_csv(folder / "results.csv")
+    old = (folder / "tables.md").read_text().splitlines()[:1] if (folder / "tables.md").is_file() else []
+    title = old[0][2:] if old and old[0].startswith("# ") and old[0] != "# Evaluation" else ""
+    style = "generalise" if "generalisation" in cfg else "separate"
+    order = list(dict.fromkeys(r["method"] for r in results))
+    episodes = read_csv(folder / "episodes.csv")
+    write_summary(folder, results, cfg, order, style, title, episodes=episodes)
+    return read_csv(folder / "paired.csv")
+
+
+def main(argv=None) -> int:
+    import argparse
+    import sys
+
+    from sumo_bev.atomic import write_text
+    from sumo_bev.csvio import write_csv_atomic
+
+    ap = argparse.ArgumentParser(
+        prog="python -m evaluation.tables",
+        description="Rebuild the tables of evaluation folders (summary.csv, tables.md with the outcome causes and the "
+                    "paired differences, paired.csv) from their episodes.csv, results.csv and config.json; with --out, "
+                    "also write the paired differences of all of them to OUT.md and OUT.csv.")
+    ap.add_argument("folders", nargs="+", help="evaluation folders (written by evaluation.evaluate or the pipeline)")
+    ap.add_argument("--pair", action="append", default=[], metavar="A,B",
+                    help="also compare rows A and B seed by seed (repeat for more; ours,dqn_rec and every learned row "
+                         "against rule are always there); kept in each folder's config.json")
+    ap.add_argument("--out", metavar="PREFIX", help="write the paired differences of every folder to PREFIX.md and PREFIX.csv")
+    a = ap.parse_args(argv)
+    try:
+        rows = []
+        for f in a.folders:
+            rows += rebuild_folder(f, a.pair)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if a.out:
+        lines = ["# Paired differences", "",
+                 f"Folders: {', '.join(f'`{f}`' for f in a.folders)}; each scenario's rows from its episodes.csv "
+                 "(python -m evaluation.tables).", ""]
+        for scen in dict.fromkeys(r["scenario"] for r in rows):
+            lines += render_paired([r for r in rows if r["scenario"] == scen], scen)
+        write_text(Path(a.out + ".md"), "\n".join(lines), fsync=True)
+        write_csv_atomic(Path(a.out + ".csv"), PAIRED_COLUMNS, rows)
+        print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
