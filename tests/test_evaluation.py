@@ -152,6 +152,7 @@ def test_always_brake_never_succeeds_and_never_crashes_on_an_empty_road(tmp_path
     assert sorted(int(e["seed"]) for e in eps) == [eval_seed(r, k) for r in (0, 1) for k in (0, 1)]
     for e in eps:
         assert (e["success"], e["crash"], e["off_road"], e["timeout"], e["red_lights"]) == ("0", "0", "0", "1", "0")
+        assert (e["cause"], e["yellow_lights"]) == ("timeout_free", "0")  # standing, nothing ahead
         assert int(e["steps"]) == 16 and float(e["length_s"]) == pytest.approx(8.0)  # 0.5 s decisions
         assert float(e["reward"]) == pytest.approx(-8.0)  # standing still: only the time term, -1 per second
     for r in res["results"]:
@@ -206,6 +207,19 @@ def test_driving_into_a_parked_car_is_a_crash(tmp_path):
     for e in _rows(tmp_path / "episodes.csv"):
         if e["method"] == "always_accelerate":
             assert e["crash"] == "1" and float(e["length_s"]) < 10.0 and float(e["reward"]) < -100  # the -200 term
+            assert e["cause"] == "crash_rear_end"
+        else:
+            assert e["cause"] == "timeout_queue"  # standing 9.5 m behind the parked car
+    md = (tmp_path / "tables.md").read_text()
+    crashes = _table(md, "## Crashes by kind")
+    assert crashes[0][:4] == ["Method", "cars", "episodes", "queue red"]
+    crash_of = {r[0]: r for r in crashes[2:]}
+    assert crash_of["always_accelerate"][:5] == ["always_accelerate", "0", "2", "0 (0.0 %)", "2 (100.0 %)"]
+    timeouts = _table(md, "## Timeouts by kind")
+    assert timeouts[0][3:] == ["free", "queue", "red", "slow"]
+    assert {r[0]: r[3:] for r in timeouts[2:]}["always_brake"] == ["0 (0.0 %)", "2 (100.0 %)", "0 (0.0 %)", "0 (0.0 %)"]
+    passes = {r[0]: r for r in _table(md, "## Red-light passes by phase")[2:]}
+    assert passes["always_accelerate"] == ["always_accelerate", "0", "2", "0 (0.0 %)", "0 (0.0 %)"]
 
 
 # --------------------------------------------------------------------------------------
