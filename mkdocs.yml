@@ -48,6 +48,7 @@ validation:
 not_in_nav: |
   /results/**/tables.md
   /results/**/*_tables.md
+  /results/**/paired.md
   /results/vae/vae_heads.md
 
 # Files left out of the built site: checkpoints (none are tracked under docs/, tests/test_repo_size.py
