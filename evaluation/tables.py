@@ -215,7 +215,7 @@ def write_summary(out, results: list[dict], cfg: dict, order: list[str], style: 
     paired = paired_differences(episodes, cfg["scenario"], default_pairs(cfg, methods))
     text = render_tables(summ, cfg, order, style, title)
     extra = render_causes(episodes, cfg, methods) + render_paired(paired, cfg["scenario"]) if summ else []
-    write_text(Path(out) / "tables.md", text + "\n".join(extra), fsync=True)
+    write_text(Path(out) / "tables.md", text + ("\n" + "\n".join(extra) if extra else ""), fsync=True)
     write_csv_atomic(Path(out) / "paired.csv", PAIRED_COLUMNS, paired)
     return summ
 
