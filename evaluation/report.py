@@ -166,6 +166,32 @@ def failed_units(root: Path) -> list[str]:
         for r in rows] + [""]
 
 
+def paired_section(root: Path, profile) -> list[str]:
+    """``ours`` - ``dqn_rec`` per evaluation seed in every finished evaluation folder (Tables I-IV), and
+    ``<root>/paired.md`` + ``paired.csv`` with every default pair (:func:`evaluation.tables.default_pairs`)."""
+    from .tables import HEADLINE_PAIR, folder_paired, write_paired
+
+    names = [s for s in profile.scenarios] + (["generalise"] if profile.generalise and "intersection5" in
+                                              profile.scenarios else [])
+    folders = [root / "eval" / n for n in names if (root / "eval" / n / "episodes.csv").is_file()]
+    rows = [r for f in folders for r in folder_paired(f)]
+    if not rows:
+        return []
+    write_paired(root / "paired", folders, rows)
+    a, b = HEADLINE_PAIR
+    head = [r for r in rows if (r["a"], r["b"]) == HEADLINE_PAIR]
+    out = [f"## Paired differences: `{a}` − `{b}`", "",
+           f"{a} − {b} per evaluation seed (both drove the same seeds), mean over the seeds in percentage points, with "
+           "a bootstrap 95 % interval that resamples the runs (one trained agent each) and the episodes within them "
+           "(intervals over episodes only, and every learned row against `rule`: [paired.md](paired.md)).", "",
+           "| scenario | cars | seeds | success Δ | 95 % CI | crash Δ | 95 % CI |", "|---|---|---|---|---|---|---|"]
+    for r in head:
+        out.append(f"| {r['scenario']} | {r['vehicles']} | {r['seeds']} | {float(r['success_diff']):+.1f} | "
+                   f"[{float(r['success_lo']):+.1f}, {float(r['success_hi']):+.1f}] | {float(r['crash_diff']):+.1f} | "
+                   f"[{float(r['crash_lo']):+.1f}, {float(r['crash_hi']):+.1f}] |")
+    return out + [""]
+
+
 def write_report(profile, root, when: float | None = None, commit: str | None = None) -> str:
     """Write ``<root>/README.md`` from the plan of ``profile`` and the finished files under ``root``; returns its path.
 
@@ -220,6 +246,7 @@ def write_report(profile, root, when: float | None = None, commit: str | None = 
             lines += [f"**{METRIC_TITLES[metric]}**", ""]
             lines += side_by_side(summ, "intersection4", profile.table_methods, profile.references,
                                   profile.eval_vehicles, metric) + [""]
+    lines += paired_section(root, profile)
     figs = sorted((root / "figures").glob("*.png"))
     if figs:
         lines += ["## Learning curves", "",

@@ -446,12 +446,40 @@ def rebuild_folder(folder, pairs=()) -> list[dict]:
     return read_csv(folder / "paired.csv")
 
 
+def folder_paired(folder) -> list[dict]:
+    """The paired-difference rows of an evaluation folder (its default pairs), computed from its config.json and
+    episodes.csv (writes nothing; [] for a folder without them)."""
+    import json
+
+    from sumo_bev.csvio import read_csv
+
+    folder = Path(folder)
+    if not (folder / "config.json").is_file():
+        return []
+    cfg = json.loads((folder / "config.json").read_text())
+    episodes = read_csv(folder / "episodes.csv")
+    methods = table_order(list(dict.fromkeys(r["method"] for r in episodes)))
+    return paired_differences(episodes, cfg["scenario"], default_pairs(cfg, methods))
+
+
+def write_paired(prefix, folders, rows: list[dict]) -> list[str]:
+    """PREFIX.md (one table per scenario) and PREFIX.csv of the paired rows of several folders; returns the lines."""
+    from sumo_bev.atomic import write_text
+    from sumo_bev.csvio import write_csv_atomic
+
+    lines = ["# Paired differences", "",
+             f"Folders: {', '.join(f'`{Path(f).as_posix()}`' for f in folders)}; each scenario's rows from its "
+             "episodes.csv (python -m evaluation.tables).", ""]
+    for scen in dict.fromkeys(r["scenario"] for r in rows):
+        lines += render_paired([r for r in rows if r["scenario"] == scen], scen)
+    write_text(Path(str(prefix) + ".md"), "\n".join(lines), fsync=True)
+    write_csv_atomic(Path(str(prefix) + ".csv"), PAIRED_COLUMNS, rows)
+    return lines
+
+
 def main(argv=None) -> int:
     import argparse
     import sys
-
-    from sumo_bev.atomic import write_text
-    from sumo_bev.csvio import write_csv_atomic
 
     ap = argparse.ArgumentParser(
         prog="python -m evaluation.tables",
@@ -472,14 +500,7 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if a.out:
-        lines = ["# Paired differences", "",
-                 f"Folders: {', '.join(f'`{f}`' for f in a.folders)}; each scenario's rows from its episodes.csv "
-                 "(python -m evaluation.tables).", ""]
-        for scen in dict.fromkeys(r["scenario"] for r in rows):
-            lines += render_paired([r for r in rows if r["scenario"] == scen], scen)
-        write_text(Path(a.out + ".md"), "\n".join(lines), fsync=True)
-        write_csv_atomic(Path(a.out + ".csv"), PAIRED_COLUMNS, rows)
-        print("\n".join(lines))
+        print("\n".join(write_paired(a.out, a.folders, rows)))
     return 0
 
 
