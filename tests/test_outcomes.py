@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import BRAKE, S_BRAKE, S_COAST, ahead_of_ego, lane_point, park_vehicle, stop_line_s
-from sumo_bev.geometry import Polyline
+from sumo_bev.geometry import Polyline, front_from_centre, sumo_angle_from_yaw
 
 pytestmark = [pytest.mark.usefixtures("one_simulation"), pytest.mark.timeout(60)]
 
@@ -196,3 +196,21 @@ def test_stop_line_passes_are_counted_by_phase(make_env, colour, red_n, yellow_n
     assert (stats["red_lights"], stats["yellow_lights"]) == (red_n, yellow_n)
     assert yellow_steps == yellow_n
     assert info["reward_terms"]["red_light"] == 0.0 or colour == "r"
+
+
+def test_a_faster_car_cutting_in_ahead_is_a_side_impact_not_a_rear_end(make_env):
+    """A car that appears overlapping the standing ego's front and drives off faster than the ego came
+    in from the side; the same car standing still there is a rear-end."""
+    for speed, cause in ((6.0, "crash_side"), (0.0, "crash_rear_end")):
+        env = _env(make_env, speed=0.0, control="full")
+        park_vehicle(env, "cutter", ahead_of_ego(env, 12.0), env.ego.yaw)
+        env.step(BRAKE)  # in the simulation now; then moved onto the ego's front at `speed`
+        v = env.bridge.libsumo.vehicle
+        front = front_from_centre(ahead_of_ego(env, 4.3), env.ego.yaw, 4.5)
+        v.moveToXY("cutter", "", -1, float(front[0]), float(front[1]), sumo_angle_from_yaw(env.ego.yaw), 2)
+        v.setSpeed("cutter", speed)
+        v.setPreviousSpeed("cutter", speed)
+        info = _run(env, BRAKE, green)
+        assert info["events"]["collided_with"] == ["cutter"], speed
+        assert info["outcome_cause"] == cause, (speed, env.bridge.libsumo.vehicle.getSpeed("cutter"))
+        env.close()
