@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from sumo_bev.distributed import EXECUTORS
+from sumo_bev.distributed import add_executor_args
 from sumo_bev.env import SELF_SEED_LIMIT
 
 # --------------------------------------------------------------------------------------
@@ -97,12 +97,9 @@ def add_protocol_args(ap: argparse.ArgumentParser, runs: int, episodes: int) -> 
     ap.add_argument("--episodes", type=int, default=episodes, help=f"episodes per run (default {episodes})")
     ap.add_argument("--device", default="cpu", help="device of the encoders and Q-networks: cpu (default), cuda, auto")
     ap.add_argument("--workers", type=int, default=1, help="parallel evaluation processes, one SUMO each (default 1)")
-    ap.add_argument("--executor", choices=EXECUTORS, default="local",
-                    help="where the episodes run: local (this machine's processes, the default; Ray is not imported) or "
-                         "ray (one Ray actor per --workers, each one process and one CPU)")
-    ap.add_argument("--ray-address", default=None, metavar="ADDR",
-                    help="with --executor ray: the cluster to join (HOST:PORT of `ray start --head`, or auto); "
-                         "default: start Ray on this machine with --workers CPUs")
+    add_executor_args(ap, "the episodes run in this machine's processes",
+                      "one Ray actor per --workers, each one process and one CPU",
+                      "start Ray on this machine with --workers CPUs")
     ap.add_argument("--threads", type=int, default=1, help="torch threads per process (default 1: beside SUMO more threads spin)")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="environment override, e.g. sim.episode_length_s=30 or reward.collision=-100 (YAML value)")

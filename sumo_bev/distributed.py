@@ -22,6 +22,17 @@ def check_executor(executor: str, where: str = "executor") -> str:
     return executor
 
 
+def add_executor_args(ap, local: str, ray: str, default_cluster: str, aliases: tuple[str, ...] = ()) -> None:
+    """``--executor local|ray`` and ``--ray-address ADDR`` on an argparse parser (``dest`` executor / ray_address),
+    the same for every long job; ``local`` / ``ray``: what each executor runs for this command, ``default_cluster``:
+    what happens without an address; ``aliases``: older names of ``--ray-address``."""
+    ap.add_argument("--executor", choices=EXECUTORS, default="local",
+                    help=f"local: {local} (the default; Ray is not imported); ray: {ray}")
+    ap.add_argument("--ray-address", *aliases, dest="ray_address", default=None, metavar="ADDR",
+                    help="with --executor ray: the cluster to join (HOST:PORT of `ray start --head`, or auto); "
+                         f"default: {default_cluster}")
+
+
 def import_ray():
     """Ray, or an ExecutorError that says how to install it."""
     try:

@@ -15,6 +15,17 @@ class WorkerDied(RuntimeError):
     """A worker process died (killed, out of memory, a crash in libsumo); the message names its work."""
 
 
+def note_episode_seeds(seeds: list, info: dict) -> None:
+    """Update ``seeds`` (each env's current episode seed, for naming a dead worker) from a vector env's merged info:
+    ``info['episode_seed'][i]`` where its mask ``info['_episode_seed'][i]`` says env i reported one."""
+    s, mask = info.get("episode_seed"), info.get("_episode_seed")
+    if s is None:
+        return
+    for i in range(len(seeds)):
+        if mask is None or bool(mask[i]):
+            seeds[i] = int(s[i])
+
+
 def exit_with_parent(parent_pid: int) -> None:
     """Start a daemon thread that ends this process (exit status 1) once `parent_pid` is no longer its parent.
 

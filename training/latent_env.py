@@ -197,7 +197,7 @@ class LatentVectorObservation(gym.vector.VectorObservationWrapper):
 
     def step_async(self, actions):
         """Start the inner vector env's step (training.vector.start_step); :meth:`step_wait` encodes its BEVs."""
-        from .vector import start_step
+        from .vector_step import start_step
 
         self._wait = start_step(self.env, actions)
 

@@ -59,7 +59,8 @@ from .agents.base import Agent, LoopSettings
 from .device import resolve_device
 from .policy_file import policy_payload, write_policy
 from .replay import ReplayBuffer
-from .vector import WorkerDied, make_vector_env, start_step
+from .vector import WorkerDied, make_vector_env
+from .vector_step import start_step
 
 
 @dataclass

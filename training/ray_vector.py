@@ -33,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 
 from sumo_bev.distributed import ray_session
-from sumo_bev.procs import STOP_JOIN_S, WorkerDied
+from sumo_bev.procs import STOP_JOIN_S, WorkerDied, note_episode_seeds
 
 
 class EnvWorker:
@@ -160,12 +160,7 @@ class RayVectorEnv(gym.vector.VectorEnv):
                           f"({type(first).__name__}: {str(first).splitlines()[0] if str(first) else ''})")
 
     def _note_seeds(self, info):
-        s, mask = info.get("episode_seed"), info.get("_episode_seed")
-        if s is None:
-            return
-        for i in range(self.num_envs):
-            if mask is None or bool(mask[i]):
-                self.seeds[i] = int(s[i])
+        note_episode_seeds(self.seeds, info)
 
     def _assert_open(self):
         if self.closed:

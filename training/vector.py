@@ -13,7 +13,7 @@ import os
 import gymnasium as gym
 import numpy as np
 
-from sumo_bev.procs import STOP_JOIN_S, WorkerDied, exit_with_parent, stop_processes  # noqa: F401 (WorkerDied: trainer, tests)
+from sumo_bev.procs import STOP_JOIN_S, WorkerDied, exit_with_parent, note_episode_seeds, stop_processes  # noqa: F401 (WorkerDied: trainer, tests)
 
 PIPE_ERRORS = (EOFError, ConnectionError, BrokenPipeError, OSError)
 
@@ -27,18 +27,6 @@ def _make_env(kwargs: dict, parent_pid: int | None):
         return sumo_bev.make(**kwargs)
 
     return thunk
-
-
-def start_step(envs, actions):
-    """Start one vector step of ``envs`` and return the function that waits for it (it returns ``step``'s 5-tuple).
-
-    Envs in other processes (gymnasium's AsyncVectorEnv here, Ray actors in training/ray_vector.py) simulate while
-    the caller works, e.g. on a gradient update (``TrainConfig.overlap``); an in-process env steps when waited for.
-    """
-    if hasattr(envs, "step_async"):
-        envs.step_async(actions)
-        return envs.step_wait
-    return lambda: envs.step(actions)
 
 
 def make_vector_env(kwargs: dict, num_envs: int, executor: str = "local", address: str = "", encode: dict | None = None):
@@ -69,12 +57,7 @@ class GuardedVectorEnv(gym.vector.VectorWrapper):
         """Each env's current episode seed (from info['episode_seed']; base + i after a seeded reset)."""
 
     def _note_seeds(self, info):
-        s, mask = info.get("episode_seed"), info.get("_episode_seed")
-        if s is None:
-            return
-        for i in range(self.num_envs):
-            if mask is None or bool(mask[i]):
-                self.seeds[i] = int(s[i])
+        note_episode_seeds(self.seeds, info)
 
     def _guard(self, what: str, fn):
         try:

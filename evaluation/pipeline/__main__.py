@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from sumo_bev.distributed import EXECUTORS, ExecutorError
+from sumo_bev.distributed import ExecutorError, add_executor_args
 
 from . import __doc__ as PIPELINE_DOC
 from .plan import is_done, plan
@@ -29,12 +29,9 @@ def main(argv=None) -> int:
                     help="run only these units and the units under them (rl/roundabout = every agent of the roundabout; "
                          "the others count as done if they are)")
     ap.add_argument("--plan", action="store_true", help="list the units, done or not, and exit")
-    ap.add_argument("--executor", choices=EXECUTORS, default="local",
-                    help="local: units in child processes here, --jobs at once (default; no Ray); ray: each ready unit "
-                         "a Ray task with its CPUs (and a GPU for VAEs and agents on cuda), side by side on the cluster")
-    ap.add_argument("--ray-address", default=None, metavar="ADDR",
-                    help="with --executor ray: the cluster to join (host:port of `ray start --head`, or auto); "
-                         "default: start Ray here with --jobs CPUs")
+    add_executor_args(ap, "units in child processes here, --jobs at once",
+                      "each ready unit a Ray task with its CPUs (and a GPU for VAEs and agents on cuda), side by side "
+                      "on the cluster", "start Ray here with --jobs CPUs")
     ap.add_argument("--unit", default=None, help=argparse.SUPPRESS)  # the scheduler's child processes
     ap.add_argument("--no-lock", action="store_true", help=argparse.SUPPRESS)  # a Ray task's child: the driver holds it
     a = ap.parse_args(argv)

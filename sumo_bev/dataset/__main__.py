@@ -10,6 +10,7 @@ from pathlib import Path
 from ..cli import add_config_args, config_overrides
 from ..config import ConfigError, from_dict, load_yaml
 from ..dataset_format import DatasetError
+from ..distributed import add_executor_args
 from . import __doc__ as PACKAGE_DOC
 from .build import build
 from .config import DatasetConfig
@@ -26,10 +27,8 @@ def main(argv=None) -> int:
     b.add_argument("--config", help="DatasetConfig YAML (fields of sumo_bev.dataset.DatasetConfig)")
     add_config_args(b, DatasetConfig, BUILD_FLAGS, title="dataset settings (override the --config file)")
     b.add_argument("--workers", type=int, default=None, help="worker processes (default: CPU cores)")
-    b.add_argument("--executor", choices=["local", "ray"], default="local")
-    b.add_argument("--ray-address", "--address", dest="ray_address", default=None, metavar="ADDR",
-                   help="with --executor ray: the Ray cluster to join (host:port of `ray start --head`, or auto); "
-                        "default: start Ray here (--address: its old name)")
+    add_executor_args(b, "--workers processes of this machine", "one Ray task per shard",
+                      "start Ray here (--address: the old name of --ray-address)", aliases=("--address",))
     b.add_argument("--max-shards", type=int, default=None, help=argparse.SUPPRESS)
     i = sub.add_parser("inspect", help="counts, channel statistics and a PNG of samples")
     i.add_argument("path")
