@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sumo_bev.atomic import write_text
+from sumo_bev.atomic import check_output_dir, output_error, remove_if_empty, write_text
 from sumo_bev.config import ConfigError, EnvConfig, deep_merge, merge
 from sumo_bev.csvio import read_csv, write_csv_atomic
 
@@ -308,124 +308,132 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
 
     load_scenario(scenario)  # fails early on an unknown scenario
     out = Path(out)
-    entries = policy_entries(policies, labels, encoders, acts)
-    pols, descs, control, env_over = preflight(entries, control, env or {}, device, seeds_as_runs)
-    methods = list(dict.fromkeys(p.label for p in pols))
-    groups: dict[str, list[dict]] = {}
-    for e in entries:
-        groups.setdefault(e["label"], []).append(e)
-    if seeds_as_runs:
-        sizes = sorted({len(g) for g in groups.values() if len(g) > 1})
-        if len(sizes) > 1:
-            raise ValueError(f"--seeds-as-runs: every method needs the same number of seeds, got "
-                             f"{ {lb: len(g) for lb, g in groups.items()} }")
-        if sizes:
-            runs = sizes[0]
-    cfg = {"scenario": str(scenario), "episodes": int(episodes), "aggressive": float(aggressive), "control": control,
-           "env": env_over, "seeds": {"base": seed_base, "run_stride": RUN_STRIDE,
-                                      "formula": f"{seed_base} + run * {RUN_STRIDE} + episode"},
-           "vehicles": vehicles, "runs": int(runs), "device": device, "record": int(record),
-           "record_every": int(record_every), "policies": descs, "seeds_as_runs": bool(seeds_as_runs),
-           **(extra_config or {})}
-
-    # resume: same protocol, same policy per label
-    cfg_path = out / "config.json"
-    old = json.loads(cfg_path.read_text()) if cfg_path.is_file() else None
-    if old is not None:
-        diff = [k for k in PROTOCOL_KEYS if json.dumps(old.get(k), sort_keys=True) != json.dumps(cfg[k], sort_keys=True)]
-        if diff:
-            raise ValueError(f"{out} holds an evaluation with other settings ({', '.join(diff)}): "
-                             f"use another --out or the same settings")
-        oldp = {(p["label"], p.get("member", 0)): p for p in old.get("policies", [])}
-        for d in descs:
-            o = oldp.get((d["label"], d.get("member", 0)))
-            if o is not None and (o.get("path"), o.get("name")) != (d.get("path"), d.get("name")):
-                raise ValueError(f"{out}: label {d['label']!r} was evaluated with {o.get('path') or o.get('name')}, "
-                                 f"now {d.get('path') or d.get('name')}: use another --label or --out")
-            if o is not None and o.get("act", "greedy") != d.get("act", "greedy"):
-                raise ValueError(f"{out}: label {d['label']!r} was evaluated with --act {o.get('act', 'greedy')}, "
-                                 f"now {d.get('act')}: use another --label or --out")
-        cfg["policies"] = descs + [p for key, p in oldp.items() if key[0] not in methods]
-        cfg["vehicles"] = sorted(set(vehicles) | set(old.get("vehicles", [])))
-        cfg["runs"] = max(int(runs), int(old.get("runs", 0)))
-    out.mkdir(parents=True, exist_ok=True)
-    write_text(cfg_path, json.dumps(cfg, indent=1, default=str) + "\n", fsync=True)
-
-    results = read_csv(out / "results.csv")
-    done = {(r["method"], int(r["vehicles"]), int(r["run"])) for r in results}
-    ep_rows = [r for r in read_csv(out / "episodes.csv") if (r["method"], int(r["vehicles"]), int(r["run"])) in done]
-    order = table_order(list(methods) + sorted({r["method"] for r in results} - set(methods)))
-
-    env_kwargs = dict(scenario=str(scenario), vehicles=vehicles[0], aggressive=float(aggressive), control=control,
-                      **env_over)
-    tasks = []
-    for v in vehicles:
-        for run in range(runs):
-            for label, group in groups.items():
-                e = group[run] if seeds_as_runs and len(group) > 1 else group[0]
-                if (e["label"], v, run) in done:
-                    continue
-                tasks.append({"entry": e, "vehicles": v, "run": run, "episodes": int(episodes), "control": control,
-                              "device": device, "aggressive": float(aggressive), "scenario": str(scenario),
-                              "env_kwargs": env_kwargs, "record": int(record) if run == 0 else 0,
-                              "record_every": int(record_every), "record_scale": int(record_scale), "out": str(out),
-                              "seed_base": seed_base})
-
-    gifs: list[str] = []
-
-    def write_all():
-        sort_rows(results, order)
-        sort_rows(ep_rows, order)
-        write_csv_atomic(out / "episodes.csv", EPISODE_COLUMNS, ep_rows)
-        write_csv_atomic(out / "results.csv", RESULT_COLUMNS, results)
-        return write_summary(out, results, cfg, order, style, title)
-
-    def add(res: dict):
-        label, v, run = res["key"]
-        rows = res["rows"]
-        ep_rows.extend(rows)
-        results.append(result_row(str(scenario), label, v, run, rows, seed_base))
-        gifs.extend(res["gifs"])
-        write_all()
-
-    bar = None
-    if progress and tasks:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(tasks) * int(episodes), unit="ep", desc=f"evaluate {scenario}", dynamic_ncols=True,
-                   file=sys.stderr, mininterval=0.5)
-    t0 = time.time()
+    created = check_output_dir(out, "evaluation")  # before any work; a start that fails removes the folder it made
     try:
-        if not tasks:
-            pass
-        elif executor == "ray":
-            from sumo_bev.distributed import ray_session
+        entries = policy_entries(policies, labels, encoders, acts)
+        pols, descs, control, env_over = preflight(entries, control, env or {}, device, seeds_as_runs)
+        methods = list(dict.fromkeys(p.label for p in pols))
+        groups: dict[str, list[dict]] = {}
+        for e in entries:
+            groups.setdefault(e["label"], []).append(e)
+        if seeds_as_runs:
+            sizes = sorted({len(g) for g in groups.values() if len(g) > 1})
+            if len(sizes) > 1:
+                raise ValueError(f"--seeds-as-runs: every method needs the same number of seeds, got "
+                                 f"{ {lb: len(g) for lb, g in groups.items()} }")
+            if sizes:
+                runs = sizes[0]
+        cfg = {"scenario": str(scenario), "episodes": int(episodes), "aggressive": float(aggressive), "control": control,
+               "env": env_over, "seeds": {"base": seed_base, "run_stride": RUN_STRIDE,
+                                          "formula": f"{seed_base} + run * {RUN_STRIDE} + episode"},
+               "vehicles": vehicles, "runs": int(runs), "device": device, "record": int(record),
+               "record_every": int(record_every), "policies": descs, "seeds_as_runs": bool(seeds_as_runs),
+               **(extra_config or {})}
 
-            from evaluation.ray_pool import run_units as run_on_ray
+        # resume: same protocol, same policy per label
+        cfg_path = out / "config.json"
+        old = json.loads(cfg_path.read_text()) if cfg_path.is_file() else None
+        if old is not None:
+            diff = [k for k in PROTOCOL_KEYS if json.dumps(old.get(k), sort_keys=True) != json.dumps(cfg[k], sort_keys=True)]
+            if diff:
+                raise ValueError(f"{out} holds an evaluation with other settings ({', '.join(diff)}): "
+                                 f"use another --out or the same settings")
+            oldp = {(p["label"], p.get("member", 0)): p for p in old.get("policies", [])}
+            for d in descs:
+                o = oldp.get((d["label"], d.get("member", 0)))
+                if o is not None and (o.get("path"), o.get("name")) != (d.get("path"), d.get("name")):
+                    raise ValueError(f"{out}: label {d['label']!r} was evaluated with {o.get('path') or o.get('name')}, "
+                                     f"now {d.get('path') or d.get('name')}: use another --label or --out")
+                if o is not None and o.get("act", "greedy") != d.get("act", "greedy"):
+                    raise ValueError(f"{out}: label {d['label']!r} was evaluated with --act {o.get('act', 'greedy')}, "
+                                     f"now {d.get('act')}: use another --label or --out")
+            cfg["policies"] = descs + [p for key, p in oldp.items() if key[0] not in methods]
+            cfg["vehicles"] = sorted(set(vehicles) | set(old.get("vehicles", [])))
+            cfg["runs"] = max(int(runs), int(old.get("runs", 0)))
+        out.mkdir(parents=True, exist_ok=True)
+        write_text(cfg_path, json.dumps(cfg, indent=1, default=str) + "\n", fsync=True)
 
-            with ray_session(ray_address, num_cpus=workers):
-                run_on_ray(ray_tasks(tasks), workers, _worker_episode, _worker_init, (int(threads or 1),), describe_unit,
-                           add, on_episode=(lambda: bar.update(1)) if bar is not None else None, combine=unit_result)
-        elif workers == 1 or len(tasks) == 1:
-            runner = UnitRunner()
-            for p, e in zip(pols, entries):
-                runner.policies[e["key"]] = p
-            try:
-                for t in tasks:
-                    if bar is not None:
-                        bar.set_postfix_str(f"{t['entry']['label']} {t['vehicles']} veh run {t['run']}")
-                    add(runner.run(t, on_reset=on_reset, on_episode=(lambda _r: bar.update(1)) if bar is not None else None))
-            finally:
-                runner.close()
-        else:
-            from evaluation.pool import run_units
+        results = read_csv(out / "results.csv")
+        done = {(r["method"], int(r["vehicles"]), int(r["run"])) for r in results}
+        ep_rows = [r for r in read_csv(out / "episodes.csv") if (r["method"], int(r["vehicles"]), int(r["run"])) in done]
+        order = table_order(list(methods) + sorted({r["method"] for r in results} - set(methods)))
 
-            run_units(tasks, workers, _worker_run, _worker_init, (int(threads or 1),), describe_unit, add,
-                      on_episode=(lambda: bar.update(1)) if bar is not None else None)
+        env_kwargs = dict(scenario=str(scenario), vehicles=vehicles[0], aggressive=float(aggressive), control=control,
+                          **env_over)
+        tasks = []
+        for v in vehicles:
+            for run in range(runs):
+                for label, group in groups.items():
+                    e = group[run] if seeds_as_runs and len(group) > 1 else group[0]
+                    if (e["label"], v, run) in done:
+                        continue
+                    tasks.append({"entry": e, "vehicles": v, "run": run, "episodes": int(episodes), "control": control,
+                                  "device": device, "aggressive": float(aggressive), "scenario": str(scenario),
+                                  "env_kwargs": env_kwargs, "record": int(record) if run == 0 else 0,
+                                  "record_every": int(record_every), "record_scale": int(record_scale), "out": str(out),
+                                  "seed_base": seed_base})
+
+        gifs: list[str] = []
+
+        def write_all():
+            sort_rows(results, order)
+            sort_rows(ep_rows, order)
+            write_csv_atomic(out / "episodes.csv", EPISODE_COLUMNS, ep_rows)
+            write_csv_atomic(out / "results.csv", RESULT_COLUMNS, results)
+            return write_summary(out, results, cfg, order, style, title)
+
+        def add(res: dict):
+            label, v, run = res["key"]
+            rows = res["rows"]
+            ep_rows.extend(rows)
+            results.append(result_row(str(scenario), label, v, run, rows, seed_base))
+            gifs.extend(res["gifs"])
+            write_all()
+
+        bar = None
+        if progress and tasks:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(tasks) * int(episodes), unit="ep", desc=f"evaluate {scenario}", dynamic_ncols=True,
+                       file=sys.stderr, mininterval=0.5)
+        t0 = time.time()
+        try:
+            if not tasks:
+                pass
+            elif executor == "ray":
+                from sumo_bev.distributed import ray_session
+
+                from evaluation.ray_pool import run_units as run_on_ray
+
+                with ray_session(ray_address, num_cpus=workers):
+                    run_on_ray(ray_tasks(tasks), workers, _worker_episode, _worker_init, (int(threads or 1),), describe_unit,
+                               add, on_episode=(lambda: bar.update(1)) if bar is not None else None, combine=unit_result)
+            elif workers == 1 or len(tasks) == 1:
+                runner = UnitRunner()
+                for p, e in zip(pols, entries):
+                    runner.policies[e["key"]] = p
+                try:
+                    for t in tasks:
+                        if bar is not None:
+                            bar.set_postfix_str(f"{t['entry']['label']} {t['vehicles']} veh run {t['run']}")
+                        add(runner.run(t, on_reset=on_reset, on_episode=(lambda _r: bar.update(1)) if bar is not None else None))
+                finally:
+                    runner.close()
+            else:
+                from evaluation.pool import run_units
+
+                run_units(tasks, workers, _worker_run, _worker_init, (int(threads or 1),), describe_unit, add,
+                          on_episode=(lambda: bar.update(1)) if bar is not None else None)
+        finally:
+            if bar is not None:
+                bar.close()
+        summ = write_all()
+        return {"units_run": len(tasks), "episodes_run": len(tasks) * int(episodes), "results": results, "summary": summ,
+                "out": str(out), "gifs": gifs, "seconds": round(time.time() - t0, 2), "control": control}
+    except OSError as e:  # a full disk, a read-only folder: named; finished units (results.csv) are kept
+        raise output_error(e, getattr(e, "filename", None) or out,
+                           resume="run the same command again: it keeps the units results.csv holds") from None
     finally:
-        if bar is not None:
-            bar.close()
-    summ = write_all()
-    return {"units_run": len(tasks), "episodes_run": len(tasks) * int(episodes), "results": results, "summary": summ,
-            "out": str(out), "gifs": gifs, "seconds": round(time.time() - t0, 2), "control": control}
+        if created:
+            remove_if_empty(out)
 

@@ -21,11 +21,10 @@ choice) and ``RUN/policy_selected.pt``; running it again resumes the evaluation.
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from pathlib import Path
 
-from sumo_bev.atomic import replacing, write_json
+from sumo_bev.atomic import copy_verified, write_json
 from sumo_bev.config import ConfigError, parse_sets
 from sumo_bev.distributed import ExecutorError
 from sumo_bev.procs import WorkerDied
@@ -82,8 +81,7 @@ def select(run, scenario: str | None = None, aggressive: float | None = None, ve
         scored.append({"label": label, "file": str(path), "step": step, "success_pct": round(success, 2),
                        "crash_pct": round(crash, 2), "order": order})
     best = max(scored, key=lambda c: (c["success_pct"], -c["crash_pct"], c["order"]))
-    with replacing(run / "policy_selected.pt") as tmp:
-        shutil.copyfile(best["file"], tmp)
+    copy_verified(best["file"], run / "policy_selected.pt", "policy file")  # with its sidecar
     out = {"run": str(run), "scenario": str(scenario), "aggressive": aggressive, "vehicles": sorted({int(r["vehicles"]) for r in res["summary"]}),
            "runs": runs, "episodes": episodes,
            "seed_base": seed_base, "rule": "highest mean success %, then fewer crashes, then the later step",

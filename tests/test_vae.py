@@ -174,11 +174,12 @@ def test_broadcast_checkpoint_round_trip(tmp_path):
 
 
 def test_checkpoint_from_before_pool_and_decoder_start_loads_as_the_mirror(tmp_path):
+    from sumo_bev.atomic import torch_save
     from training.vae.checkpoint import load_vae, write_untrained_checkpoint
     path = write_untrained_checkpoint(tmp_path / "vae.pt", channels=4, latent_dim=3)
     ck = torch.load(path, weights_only=True)
     del ck["config"]["pool"], ck["config"]["decoder_start"]
-    torch.save(ck, path)
+    torch_save(ck, path)  # rewritten with its checksum (a plain torch.save here would now fail its sidecar)
     model, cfg, _ = load_vae(path)
     assert (cfg.pool, cfg.decoder_start) == ("avg", 32) and model.encoder.pool == "avg"
 
@@ -278,7 +279,7 @@ def test_checkpoint_with_wrong_channel_spec_is_refused(dataset, tmp_path):
     with pytest.raises(ValueError, match=r"bad.pt: channel spec"):
         load_encoder(tmp_path / "bad.pt", "cpu")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="junk.pt: unreadable checkpoint"):
+    with pytest.raises(ValueError, match="junk.pt: unreadable VAE checkpoint"):
         load_encoder(tmp_path / "junk.pt")
     with pytest.raises(FileNotFoundError, match="missing.pt"):
         load_encoder(tmp_path / "missing.pt")

@@ -17,13 +17,10 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import shutil
 import sys
 from pathlib import Path
 
-import torch
-
-from sumo_bev.atomic import torch_save, write_text
+from sumo_bev.atomic import copy_verified, torch_load, torch_save, verify, write_text
 
 
 def _copy(src: Path, dst: Path):
@@ -49,21 +46,18 @@ def export_run(run: Path, out: Path) -> dict:
     if not enc.is_file():
         raise FileNotFoundError(f"{pol_path}: its encoder {meta['encoder']} is not there")
     vae_dir = out / "vae" / heads
-    data = enc.read_bytes()
+    data = verify(enc, "VAE checkpoint")  # checked against its sidecar before it is copied
     if (vae_dir / "vae.pt").is_file() and (vae_dir / "vae.pt").read_bytes() != data:
         vae_dir = out / "vae" / f"{heads}-{hashlib.sha256(data).hexdigest()[:8]}"
     if not (vae_dir / "vae.pt").is_file():
-        vae_dir.mkdir(parents=True, exist_ok=True)
-        tmp = vae_dir / "vae.pt.tmp"
-        shutil.copyfile(enc, tmp)
-        tmp.replace(vae_dir / "vae.pt")
+        copy_verified(enc, vae_dir / "vae.pt", "VAE checkpoint")  # with its sidecar vae.pt.sha256
     for name in ("config.yaml", "summary.json"):
         _copy(enc.parent / name, vae_dir / name)
     dst = out / scenario / method / run.name
-    ck = torch.load(pol_path, map_location="cpu", weights_only=True)
+    ck = torch_load(pol_path, "policy checkpoint")
     ck["encoder"] = (vae_dir / "vae.pt").as_posix()  # relative to the folder holding OUT (found above the policy)
     ck["exported_from"] = str(run)
-    torch_save(ck, dst / "policy.pt")
+    torch_save(ck, dst / "policy.pt", "policy file")
     for name in ("config.yaml", "summary.json", "episodes.csv"):
         _copy(run / name, dst / name)
     return {"policy": str(dst / "policy.pt"), "vae": str(vae_dir / "vae.pt")}
@@ -76,7 +70,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         done = [export_run(Path(r), Path(a.out)) for r in a.runs]
-    except (FileNotFoundError, ValueError) as e:
+    except (ValueError, OSError) as e:  # OSError: FileNotFoundError, OutputError
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(json.dumps(done, indent=1))

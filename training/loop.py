@@ -49,7 +49,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sumo_bev.atomic import replacing, torch_load, torch_save as save_atomic
+from sumo_bev.atomic import (check_output_dir, output_error, remove, remove_if_empty, replacing,
+                             torch_load, torch_save as save_atomic, write_text)
 from sumo_bev.config import ConfigError, checker, from_dict, to_dict, write_yaml
 from sumo_bev.csvio import CSVLog
 from sumo_bev.distributed import EXECUTORS, check_executor
@@ -166,6 +167,9 @@ class TrainConfig:
     """Device of the encoder and the agent's networks: auto | cpu | cuda."""
     checkpoint_every: int = 10_000
     """Agent steps between checkpoints."""
+    checkpoint_every_s: float = 300.0
+    """Also checkpoint when this many wall seconds passed since the last checkpoint (or the start), so a run killed
+    early loses minutes, not ``checkpoint_every`` decisions; 0 = by steps only."""
     save_replay: bool = False
     """Also snapshot the replay buffer with each checkpoint (replay.npz)."""
     keep_snapshots: int = 0
@@ -276,7 +280,7 @@ EPISODE_COLUMNS = ["step", "episode", "env", "reward", "length", "length_s", "su
 TRAIN_COLUMNS = ["step", "td_loss", "q_mean", "epsilon", "stage", "vehicles", "steps_per_s", "episodes"]
 
 
-RESUMABLE_CHANGES = ("total_steps", "device", "progress", "log_every", "checkpoint_every", "torch_threads",
+RESUMABLE_CHANGES = ("total_steps", "device", "progress", "log_every", "checkpoint_every", "checkpoint_every_s", "torch_threads",
                      "keep_snapshots", "executor", "ray_address", "ray_encode")
 """Fields that may differ between a checkpoint's config and the run that resumes it."""
 
@@ -297,23 +301,35 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
     resume None = continue OUT/checkpoint.pt if it exists. instrument(vector_env) is called once
     after the envs exist (the benchmark uses it to time SUMO and the raster inside them).
     """
-    from torch.utils.tensorboard import SummaryWriter
-
     method = methods.get(cfg.method)
     agent_cfg = method.parse_agent(cfg.agent)
     cfg = dataclasses.replace(cfg, agent=to_dict(agent_cfg))  # resolved: what config.yaml and policy.pt record
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     ck_path = out / "checkpoint.pt"
     if resume is True and not ck_path.is_file():
         raise FileNotFoundError(f"--resume given but {ck_path} does not exist")
-    ck = torch_load(ck_path, "training checkpoint") if (resume is not False and ck_path.is_file()) else None
+    created = check_output_dir(out, "run")  # before any work; a start that fails removes the folder it made
+    try:
+        return _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_cfg)
+    except BaseException:
+        if created:
+            remove_if_empty(out)
+        raise
+
+
+CHECKPOINT_FIX = ("move it away (with its .sha256) to start the run again from step 0, or put back a good copy of it "
+                  "and run the same command to resume")
+
+
+def _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_cfg) -> dict:
+    from torch.utils.tensorboard import SummaryWriter
+
+    ck = torch_load(ck_path, "training checkpoint", fix=CHECKPOINT_FIX) if (resume is not False and ck_path.is_file()) else None
     if ck is not None:
         diff = changed_settings(from_dict(TrainConfig, methods.upgrade_config(ck["config"])), cfg)
         if diff:
             raise ConfigError(f"{ck_path}: the run was started with other settings (fields: {', '.join(diff)}); "
                               f"use another --out or the same settings")
-    write_yaml(cfg, out / "config.yaml")
 
     # seeding
     random.seed(cfg.seed)
@@ -352,6 +368,11 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
     n_actions = int(envs.single_action_space.n)
     agent: Agent = method.make_agent(rep, n_actions, agent_cfg, cfg.loop_settings(), device)
     buffer = method.make_replay(rep, cfg)
+    try:
+        write_yaml(cfg, out / "config.yaml")
+    except OSError as e:
+        base_envs.close()
+        raise output_error(e, out / "config.yaml") from None
     step, episodes = 0, 0
     wall_before, starts = 0.0, 1  # wall seconds of the earlier starts (to their last checkpoint), starts so far
     if ck is not None:
@@ -359,6 +380,8 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
         agent.load_state_dict({"updates": ck["updates"], **ck["agent"]})  # older checkpoints kept the count outside
         curriculum.load_state_dict(ck["curriculum"])
         step, episodes = int(ck["step"]), int(ck["episodes"])
+        print(f"[train] resuming {ck_path} at step {step} of {cfg.total_steps} ({episodes} episodes, start {starts})",
+              file=sys.stderr, flush=True)
         rng = np.random.default_rng()
         rng.bit_generator.state = json.loads(ck["rng"])
         torch.set_rng_state(ck["torch_rng"])
@@ -366,6 +389,10 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
         if cfg.save_replay and rp.is_file():
             with np.load(rp, allow_pickle=False) as z:
                 buffer.load_state_dict({k: z[k] for k in z.files})
+    else:
+        print(f"[train] no checkpoint in {out}: starting from step 0 (a checkpoint every {cfg.checkpoint_every} "
+              f"decisions" + (f" or {cfg.checkpoint_every_s:g} s" if cfg.checkpoint_every_s > 0 else "") + ")",
+              file=sys.stderr, flush=True)
     ep_log = CSVLog(out / "episodes.csv", EPISODE_COLUMNS, step if ck is not None else None)
     tr_log = CSVLog(out / "train.csv", TRAIN_COLUMNS, step if ck is not None else None)
     tb = SummaryWriter(str(out / "tb"))
@@ -376,20 +403,31 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
     times = {"act": 0.0, "env_and_encode": 0.0, "store": 0.0, "update": 0.0}
     clock = time.perf_counter
 
+    last_ck = {"step": step if ck is not None else None, "time": time.time()}
+
+    def resume_hint() -> str:
+        return ("run the same command again: it resumes from the checkpoint of step " + str(last_ck["step"])
+                if last_ck["step"] is not None else "run the same command again (no checkpoint yet: it starts from 0)")
+
     def checkpoint():
         save_atomic({"agent": agent.state_dict(), "curriculum": curriculum.state_dict(), "step": step,
                      "episodes": episodes, "updates": agent.updates, "config": to_dict(cfg),
                      "rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
                      **method.representation.policy_fields(rep), "method": cfg.method,
                      "n_actions": n_actions, "control": cfg.control, "hidden": list(agent_cfg.hidden),
-                     "wall_s": wall_before + time.time() - t0, "starts": starts}, ck_path)
+                     "wall_s": wall_before + time.time() - t0, "starts": starts}, ck_path, "training checkpoint",
+                    resume_hint())
+        last_ck.update(step=step, time=time.time())
         if cfg.save_replay:
-            with replacing(out / "replay.npz") as tmp:
-                np.savez(tmp, **{k: np.asarray(v) for k, v in buffer.state_dict().items()})
+            try:
+                with replacing(out / "replay.npz") as tmp:
+                    np.savez(tmp, **{k: np.asarray(v) for k, v in buffer.state_dict().items()})
+            except OSError as e:
+                raise output_error(e, out / "replay.npz", resume=resume_hint()) from None
         if cfg.keep_snapshots:
             write_policy(policy(), out / "snapshots" / f"step_{step:09d}.pt")
             for stale in sorted((out / "snapshots").glob("step_*.pt"))[:-cfg.keep_snapshots]:
-                stale.unlink()
+                remove(stale)
 
     def policy() -> dict:
         """policy.pt's payload: what evaluation needs to act greedily (training/policy_file.py)."""
@@ -479,22 +517,30 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
                 for k, v in last.items():  # td_loss, q_mean and the agent's other losses (SAC: actor, alpha, entropy, rec/curl)
                     tb.add_scalar(f"train/{k}", v, step)
                 next_log += cfg.log_every
-            if step >= next_ck:
+            if step >= next_ck or (cfg.checkpoint_every_s > 0 and time.time() - last_ck["time"] >= cfg.checkpoint_every_s):
                 checkpoint()
-                next_ck += cfg.checkpoint_every
+                while next_ck <= step:
+                    next_ck += cfg.checkpoint_every
     except WorkerDied as e:  # keep what was learnt: the same command resumes from here
         checkpoint()
         raise WorkerDied(f"{e}; checkpoint saved at step {step} in {ck_path}: run the same command to resume") from None
-    except BaseException:  # an error or Ctrl-C: no env process / Ray actor left behind (WorkerDied closed them)
+    except BaseException as e:  # an error or Ctrl-C: no env process / Ray actor left behind (WorkerDied closed them)
         envs.close()
+        err = output_error(e, getattr(e, "filename", None) or out, resume=resume_hint())
+        if err is not e:
+            raise err from None
         raise
     finally:
         if bar is not None:
             bar.close()
         tb.close()
-    checkpoint()
-    if step >= cfg.total_steps:
-        write_policy(policy(), out / "policy.pt")
+    try:
+        checkpoint()
+        if step >= cfg.total_steps:
+            write_policy(policy(), out / "policy.pt")
+    except BaseException:
+        envs.close()
+        raise
     envs.close()
     times["encode"] = rep.seconds
     times["env"] = times["env_and_encode"] - rep.seconds
@@ -504,5 +550,8 @@ def train(cfg: TrainConfig, out_dir, resume: bool | None = None, _stop_at_step: 
                "steps_per_s": (step - step0) / max(time.time() - t0, 1e-9),
                "sim_s_per_s": sim_s / max(time.time() - t0, 1e-9), "out": str(out), "time_s": times,
                "starts": starts, "wall_s_all_starts": wall_before + times["total"]}
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    try:
+        write_text(out / "summary.json", json.dumps(summary, indent=1))
+    except OSError as e:
+        raise output_error(e, out / "summary.json") from None
     return summary

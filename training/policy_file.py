@@ -36,9 +36,14 @@ def policy_payload(export: dict, config: dict, representation: dict, n_actions: 
             "control": control, "step": step}
 
 
+POLICY_FIX = ("run the training command again (with the same --out it rewrites policy.pt from an intact "
+              "checkpoint.pt), or re-export it (python -m training.export) from its run")
+
+
 def write_policy(payload: dict, path) -> None:
-    """Write a policy file atomically (temp file, fsync, rename: a reader never sees half a file)."""
-    torch_save(payload, path)
+    """Write a policy file atomically with its checksum (temp file, fsync, rename: a reader never sees half a file;
+    NaN / inf weights are refused, :func:`sumo_bev.atomic.torch_save`)."""
+    torch_save(payload, path, "policy file")
 
 
 def read_policy_file(path) -> dict:
@@ -51,7 +56,7 @@ def read_policy_file(path) -> dict:
     if not path.is_file():
         raise FileNotFoundError(f"policy checkpoint not found: {path} (train one with: python -m training.train "
                                 f"--out {path.parent} ...; it writes policy.pt when training finishes)")
-    ck = torch_load(path, "policy checkpoint")
+    ck = torch_load(path, "policy checkpoint", fix=POLICY_FIX)
     raw = ck.get("config") if isinstance(ck, dict) else None
     cfg = upgrade_config(raw) if isinstance(raw, dict) else {}
     agent_cfg = cfg.get("agent") or {}

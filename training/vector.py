@@ -45,7 +45,42 @@ def make_vector_env(kwargs: dict, num_envs: int, executor: str = "local", addres
     if num_envs == 1:
         return gym.vector.SyncVectorEnv([_make_env(kwargs, None)])
     fns = [_make_env(kwargs, os.getpid()) for _ in range(num_envs)]
-    return GuardedVectorEnv(gym.vector.AsyncVectorEnv(fns, context="spawn"))
+    return GuardedVectorEnv(_StartGuardedAsyncVectorEnv(fns, context="spawn"))
+
+
+def _dead_workers(procs, seeds) -> list[str]:
+    """'env i (worker pid P, exit code C, episode seed S)' of each process of ``procs`` that is gone."""
+    for p in procs:
+        p.join(timeout=0.5)          # let a dying worker finish dying, so is_alive() is true to it
+    return [f"env {i} (worker pid {p.pid}, exit code {p.exitcode}, episode seed {seeds[i]})"
+            for i, p in enumerate(procs) if not p.is_alive()]
+
+
+def _terminate(env: gym.vector.AsyncVectorEnv) -> None:
+    """Terminate (then kill) an AsyncVectorEnv's workers and close its pipes; never blocks."""
+    for p in env.processes:
+        if p.is_alive():
+            p.terminate()
+    for pipe in env.parent_pipes:
+        if pipe is not None:
+            pipe.close()
+    stop_processes(env.processes)
+    env.closed = True
+
+
+class _StartGuardedAsyncVectorEnv(gym.vector.AsyncVectorEnv):
+    """AsyncVectorEnv whose start-up (the workers make their env and send its spaces) names a worker that dies then
+    as a step-time death is named (:class:`WorkerDied`: env index, pid, exit code, seed), the others stopped."""
+
+    def _check_spaces(self):
+        try:
+            return super()._check_spaces()
+        except PIPE_ERRORS as e:
+            dead = _dead_workers(self.processes, [None] * self.num_envs)
+            _terminate(self)
+            detail = "; ".join(dead) if dead else f"lost the connection to a worker ({type(e).__name__}: {e})"
+            raise WorkerDied(f"vector env worker died while the envs were starting (before the first reset, so "
+                             f"no episode seed yet): {detail}") from None
 
 
 class GuardedVectorEnv(gym.vector.VectorWrapper):
@@ -71,16 +106,11 @@ class GuardedVectorEnv(gym.vector.VectorWrapper):
             raise self._died(what, e) from None
 
     def _died(self, what: str, err) -> WorkerDied:
-        procs = self.env.processes
-        for p in procs:
-            p.join(timeout=0.5)          # let a dying worker finish dying, so is_alive() is true to it
-        dead = [i for i, p in enumerate(procs) if not p.is_alive()]
+        dead = _dead_workers(self.env.processes, self.seeds)
         self.close()
         if not dead:
             return WorkerDied(f"vector env: lost the connection to a worker during {what} ({type(err).__name__}: {err})")
-        parts = [f"env {i} (worker pid {procs[i].pid}, exit code {procs[i].exitcode}, episode seed {self.seeds[i]})"
-                 for i in dead]
-        return WorkerDied(f"vector env worker died during {what}: {'; '.join(parts)}")
+        return WorkerDied(f"vector env worker died during {what}: {'; '.join(dead)}")
 
     def reset(self, *, seed=None, options=None):
         if seed is not None:
@@ -110,11 +140,4 @@ class GuardedVectorEnv(gym.vector.VectorWrapper):
                 return
             except (*PIPE_ERRORS, gym.error.Error, TimeoutError):
                 pass
-        for p in env.processes:
-            if p.is_alive():
-                p.terminate()
-        for pipe in env.parent_pipes:
-            if pipe is not None:
-                pipe.close()
-        stop_processes(env.processes)
-        env.closed = True
+        _terminate(env)

@@ -63,7 +63,7 @@ def main(argv=None) -> int:
         else:
             cfg = make_config(a.profile, a.config, **over)
         summary = train(cfg, a.out, resume=True if a.resume else None)
-    except (ConfigError, DatasetError, FileNotFoundError, ValueError) as e:
+    except (ConfigError, DatasetError, ValueError, OSError) as e:  # OSError: FileNotFoundError, OutputError
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(json.dumps(summary, indent=1))

@@ -21,6 +21,9 @@ from .config import VAEConfig, make_config, stored_config
 from .model import Encoder, MultiHeadVAE, check_heads
 
 CKPT_FORMAT = "sumo-bev-vae/1"
+VAE_FIX = ("re-export or re-train it: a VAE run's vae.pt is rewritten from its checkpoint.pt by running the same "
+           "training.vae command again; a damaged checkpoint.pt: move it away (with its .sha256) to start that run "
+           "from 0")
 
 
 def checkpoint_payload(model, cfg: VAEConfig, input_shape, step: int = 0, steps_per_epoch: int = 0) -> dict:
@@ -36,7 +39,7 @@ def load_checkpoint(path, map_location="cpu") -> dict:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
-    ck = torch_load(path, "checkpoint", map_location)
+    ck = torch_load(path, "VAE checkpoint", map_location, fix=VAE_FIX)
     if not isinstance(ck, dict) or ck.get("format") != CKPT_FORMAT:
         raise ValueError(f"{path}: not a {CKPT_FORMAT} checkpoint")
     ch.check_spec(ck.get("channel_spec"), str(path))
@@ -94,7 +97,7 @@ def write_untrained_checkpoint(path, heads=("rec", "plan", "pred"), profile: str
     torch.manual_seed(seed)
     model = build_model(cfg, len(ch.CHANNELS), height, width)
     path = Path(path)
-    torch_save(checkpoint_payload(model, cfg, [len(ch.CHANNELS), height, width]), path)
+    torch_save(checkpoint_payload(model, cfg, [len(ch.CHANNELS), height, width]), path, "VAE checkpoint")
     return path
 
 

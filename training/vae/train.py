@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from sumo_bev import channels as ch
-from sumo_bev.atomic import replacing, torch_save
+from sumo_bev.atomic import check_output_dir, output_error, remove_if_empty, replacing, torch_save, write_text
 from sumo_bev.config import ConfigError, to_dict, write_yaml
 from sumo_bev.csvio import CSVLog
 
@@ -232,15 +232,25 @@ def train(cfg: VAEConfig, out_dir, resume: bool | None = None, _kill_at_step: in
         raise ConfigError(f"--resume: no checkpoint in {out}")
     if not cfg.data:
         raise ConfigError("data: no dataset directory given (--data DIR)")
-    out.mkdir(parents=True, exist_ok=True)
+    created = check_output_dir(out, "VAE run")  # before any work; a start that fails removes the folder it made
     device = resolve_device(cfg.device)
     threads_before = torch.get_num_threads()
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
+    if ck is None:
+        print(f"[vae] no checkpoint in {out}: starting from step 0", file=sys.stderr, flush=True)
+    else:
+        print(f"[vae] resuming {ck_path} at step {int(ck['step'])}", file=sys.stderr, flush=True)
     try:
         return _train(cfg, out, ck, ck_path, device, _kill_at_step)
+    except OSError as e:  # a full disk, a read-only folder: named, with how to resume
+        resume = "run the same command again: it resumes from " + (
+            f"{ck_path}" if ck_path.is_file() else "step 0 (no checkpoint was written)")
+        raise output_error(e, getattr(e, "filename", None) or out, resume=resume) from None
     finally:
         torch.set_num_threads(threads_before)
+        if created:
+            remove_if_empty(out)
 
 
 def _train(cfg: VAEConfig, out: Path, ck, ck_path: Path, device: torch.device, _kill_at_step) -> dict:
@@ -309,7 +319,8 @@ def _train(cfg: VAEConfig, out: Path, ck, ck_path: Path, device: torch.device, _
         if not final:
             obj.update({"optimizer": run.opt.state_dict(), "rng": _rng_state(), "loader": loader.kind,
                         "split": split_info, "history": history})
-        torch_save(obj, path)
+        torch_save(obj, path, "VAE checkpoint", resume=f"run the same command again: it resumes from {ck_path}"
+                   if ck_path.is_file() else "")
 
     term_names = list(heads) + ["kl"]
     train_csv = CSVLog(out / "train.csv", ["step", "epoch", "loss"] + term_names + ["kl_scale", "lr", "img_per_s"],
@@ -400,7 +411,7 @@ def _train(cfg: VAEConfig, out: Path, ck, ck_path: Path, device: torch.device, _
     summary = {"steps": step, "epochs": step / spe, "seconds": elapsed,
                "img_per_s": (step - step0) * cfg.batch_size / elapsed if elapsed > 0 and step > step0 else None,
                "val": last_val, "out": str(out)}
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    write_text(out / "summary.json", json.dumps(summary, indent=1))
     return summary
 
 
