@@ -46,6 +46,27 @@ def write_text(path, text: str, fsync: bool = False):
                 os.fsync(f.fileno())
 
 
+def write_bytes(path, data, resume: str = "", before_rename=None) -> None:
+    """Write ``data`` to ``path`` atomically (temp file, fsync, rename). A full disk or a read-only folder is an
+    :class:`OutputError` naming ``path``, the bytes written (removed again) and ``resume``; ``path`` is then as it
+    was. ``before_rename()`` runs once the data is on disk, before the rename (a sidecar that accepts both)."""
+    path = Path(path)
+    written = 0
+    try:
+        with replacing(path) as tmp:
+            with open(tmp, "wb") as f:
+                try:
+                    f.write(data)
+                    f.flush()
+                    os.fsync(f.fileno())
+                finally:
+                    written = os.fstat(f.fileno()).st_size
+            if before_rename is not None:
+                before_rename()
+    except OSError as e:
+        raise output_error(e, path, written, resume) from None
+
+
 def write_json(path, data, indent: int = 1):
     write_text(path, json.dumps(data, indent=indent, default=str))
 
@@ -210,26 +231,16 @@ def torch_save(obj, path, what: str = "model file", resume: str = ""):
     torch.save(obj, buf)
     data = buf.getbuffer()
     digest = sha256(data)
-    written = 0
     try:
-        try:
-            old = _listed(path) if path.is_file() else None
-        except ModelFileError:  # an unreadable old sidecar: ours replaces it
-            old = None
-        with replacing(path) as tmp:
-            with open(tmp, "wb") as f:
-                try:
-                    f.write(data)
-                    f.flush()
-                    os.fsync(f.fileno())
-                finally:
-                    written = os.fstat(f.fileno()).st_size
-            # the sidecar accepts the new digest and the old file's until the rename below is done
-            _write_sidecar(path, [digest, *(old or [])[:1]])
-        written = 0
+        old = _listed(path) if path.is_file() else None
+    except ModelFileError:  # an unreadable old sidecar: ours replaces it
+        old = None
+    # the sidecar accepts the new digest and the old file's until the rename is done (a kill in between verifies)
+    write_bytes(path, data, resume, before_rename=lambda: _write_sidecar(path, [digest, *(old or [])[:1]]))
+    try:
         _write_sidecar(path, [digest])
     except OSError as e:
-        raise output_error(e, path, written, resume) from None
+        raise output_error(e, checksum_path(path), resume=resume) from None
 
 
 def verify(path, what: str = "model file", fix: str = "") -> bytes:

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import channels
-from .atomic import replacing, write_json
+from .atomic import write_bytes, write_json
 
 FORMAT = "sumo-bev-dataset/1"
 MANIFEST = "manifest.json"
@@ -104,7 +104,9 @@ def write_shard(path, arrays: dict, *, height: int, width: int, index: int, scen
                 for e in episodes]
     check_episodes(path, arrays["episode"], episodes, "its episode list")
     comp = None if compression == "none" else compression
-    with replacing(path) as tmp, h5py.File(tmp, "w") as f:
+    # built in memory (HDF5's core driver), then written by plain file writes: a full disk is a named OutputError,
+    # never an HDF5 failure inside its own close (which crashed the process: exit 139)
+    with h5py.File(f"{path.name}.in-memory", "w", driver="core", backing_store=False) as f:
         for k, shape in image_shapes(height, width).items():
             a = np.asarray(arrays[k], dtype=np.uint8) if n else np.zeros((0, *shape), np.uint8)
             if a.shape != (n, *shape):
@@ -122,6 +124,10 @@ def write_shard(path, arrays: dict, *, height: int, width: int, index: int, scen
         f.attrs["frames"] = n
         f.attrs["shard"] = int(index)
         f.attrs["complete"] = True
+        f.flush()
+        image = f.id.get_file_image()
+    write_bytes(path, image, resume="run the same command again: it resumes after the complete shards of "
+                                    "manifest.json")
     return {"file": path.name, "index": int(index), "frames": n, "scenario": scenario, "episodes": episodes}
 
 

@@ -55,6 +55,7 @@ def build(out_dir, cfg: DatasetConfig, workers: int | None = None, executor: str
         raise DatasetError(f"executor must be 'local' or 'ray', got {executor!r}")
     if out.exists() and not out.is_dir():
         raise DatasetError(f"{out}: the output path exists and is not a directory")
+    from ..atomic import check_output_dir, output_error, remove_if_empty
     spelled, ids = _scenarios(cfg)
     cfg = from_dict(DatasetConfig, {**to_dict(cfg), "scenarios": spelled})
     cfg_dict = to_dict(cfg)
@@ -75,7 +76,18 @@ def build(out_dir, cfg: DatasetConfig, workers: int | None = None, executor: str
         man = new_manifest(cfg_dict)
     man["config"], man["scenario_ids"] = cfg_dict, ids
     done = {s["index"] for s in man["shards"]}
-    out.mkdir(parents=True, exist_ok=True)
+    created = check_output_dir(out, "dataset")  # a folder that takes a file, or a named error before any work
+    resume = "run the same command again: it resumes after the complete shards of manifest.json"
+    try:
+        return _build(out, cfg, cfg_dict, man, done, workers, executor, address, progress, max_shards)
+    except OSError as e:  # a full disk, a read-only folder: named, with how to resume
+        raise output_error(e, getattr(e, "filename", None) or out, resume=resume) from None
+    finally:
+        if created:
+            remove_if_empty(out)
+
+
+def _build(out, cfg, cfg_dict, man, done, workers, executor, address, progress, max_shards) -> dict:
     # adopt complete shard files written after the last manifest update (e.g. killed parent)
     for p in sorted(out.glob("shard-*.h5")):
         try:
@@ -164,23 +176,32 @@ def _run_local(cfg_dict, out, workers, todo, enough, on_done):
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    from ..procs import exit_with_parent
+    from ..procs import exit_with_parent, stop_processes
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=exit_with_parent,
                              initargs=(os.getpid(),)) as ex:
         running = set()
-        while True:
-            while len(running) < workers and not enough(len(running)):
-                running.add(ex.submit(build_shard, cfg_dict, next(todo), str(out)))
-            if not running:
-                break
-            finished, running = wait(running, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                try:
-                    on_done(fut.result())
-                except BrokenProcessPool:
-                    raise DatasetError(f"{out}: a worker process died while building a shard (killed, or out of "
-                                       f"memory?); run the same command again to resume") from None
+        try:
+            while True:
+                while len(running) < workers and not enough(len(running)):
+                    running.add(ex.submit(build_shard, cfg_dict, next(todo), str(out)))
+                if not running:
+                    break
+                finished, running = wait(running, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    try:
+                        on_done(fut.result())
+                    except BrokenProcessPool:
+                        raise DatasetError(f"{out}: a worker process died while building a shard (killed, or out of "
+                                           f"memory?); run the same command again to resume") from None
+        except BaseException:  # a shard failed (a full disk, ...): stop the other workers before reporting it
+            procs = list((getattr(ex, "_processes", None) or {}).values())
+            ex.shutdown(wait=False, cancel_futures=True)
+            for p in procs:
+                if p.is_alive():
+                    p.terminate()
+            stop_processes(procs)
+            raise
 
 
 def _run_ray(cfg_dict, out, workers, todo, enough, on_done, address):
