@@ -60,6 +60,8 @@ def read_run(path, column: str) -> tuple[np.ndarray, np.ndarray]:
     steps, vals = [], []
     with Path(path).open(newline="") as f:
         for r in csv.DictReader(f):
+            if r.get("interrupted") == "1":  # an episode cut by a resume (training.loop): no outcome
+                continue
             try:
                 steps.append(float(r["step"]))
                 vals.append(float(r[column]))

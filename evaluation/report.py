@@ -105,7 +105,7 @@ def end_of_training(runs_dir: Path, scenario: str, methods, total_steps: int, sh
         for d in sorted((runs_dir / scenario / m).glob("seed*")):
             if not (((d / "policy.pt").is_file() or agent_finished(d, total_steps)) and (d / "episodes.csv").is_file()):
                 continue  # still training
-            rows = [r for r in read_csv(d / "episodes.csv") if float(r["step"]) > lo]
+            rows = [r for r in read_csv(d / "episodes.csv") if float(r["step"]) > lo and r.get("interrupted") != "1"]
             if rows:
                 per_seed.append([100.0 * np.mean([float(r[k]) for r in rows]) for k in ("success", "crash", "timeout")])
                 n_eps += len(rows)

@@ -52,7 +52,7 @@ import torch
 from sumo_bev.atomic import (check_output_dir, output_error, remove, remove_if_empty, replacing,
                              torch_load, torch_save as save_atomic, write_text)
 from sumo_bev.config import ConfigError, checker, from_dict, to_dict, write_yaml
-from sumo_bev.csvio import CSVLog
+from sumo_bev.csvio import CSVLog, read_csv
 from sumo_bev.distributed import EXECUTORS, check_executor
 
 from . import methods
@@ -276,7 +276,7 @@ def episode_value(info: dict, key: str, i: int, default):
 
 
 EPISODE_COLUMNS = ["step", "episode", "env", "reward", "length", "length_s", "success", "crash", "off_road", "timeout",
-                   "red_lights", "stage", "vehicles", "epsilon", "seed"]
+                   "red_lights", "stage", "vehicles", "epsilon", "seed", "interrupted"]
 TRAIN_COLUMNS = ["step", "td_loss", "q_mean", "epsilon", "stage", "vehicles", "steps_per_s", "episodes"]
 
 
@@ -395,6 +395,18 @@ def _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_c
               file=sys.stderr, flush=True)
     ep_log = CSVLog(out / "episodes.csv", EPISODE_COLUMNS, step if ck is not None else None)
     tr_log = CSVLog(out / "train.csv", TRAIN_COLUMNS, step if ck is not None else None)
+    if ck is not None and ck.get("in_progress"):
+        # the episodes in progress at the checkpoint end here (SUMO's mid-episode state is not saved): each gets its
+        # row, marked interrupted (curves and reports leave such rows out); a second resume from the same
+        # checkpoint finds them logged already
+        logged = {r.get("episode") for r in read_csv(out / "episodes.csv")}
+        for e in ck["in_progress"]:
+            if str(episodes) not in logged:
+                ep_log.write({**e, "step": step, "episode": episodes, "success": 0, "crash": 0, "off_road": 0,
+                              "timeout": 0, "interrupted": 1})
+            episodes += 1
+        print(f"[train] {len(ck['in_progress'])} episode(s) in progress at the checkpoint logged as interrupted",
+              file=sys.stderr, flush=True)
     tb = SummaryWriter(str(out / "tb"))
     if curriculum.stage != 0 or cfg.curriculum[0].mix:
         base_envs.call("set_traffic", **curriculum.traffic())
@@ -409,8 +421,21 @@ def _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_c
         return ("run the same command again: it resumes from the checkpoint of step " + str(last_ck["step"])
                 if last_ck["step"] is not None else "run the same command again (no checkpoint yet: it starts from 0)")
 
+    def in_progress() -> list[dict]:
+        """episodes.csv rows (so far) of the episodes running at a checkpoint, logged on resume."""
+        eps = round(float(agent.exploration(step)), 4)
+        return [{"env": int(i), "reward": round(float(ep_reward[i]), 3), "length": int(ep_len[i]),
+                 "length_s": round(float(prev_time[i]), 2), "stage": int(curriculum.stage),
+                 "vehicles": int(curriculum.vehicles), "epsilon": eps,
+                 "seed": "" if seeds_of(i) is None else int(seeds_of(i))}
+                for i in range(cfg.num_envs) if ep_len[i] > 0]
+
+    def seeds_of(i):
+        s = getattr(base_envs, "seeds", None)
+        return s[i] if s is not None and i < len(s) else None
+
     def checkpoint():
-        save_atomic({"agent": agent.state_dict(), "curriculum": curriculum.state_dict(), "step": step,
+        save_atomic({"in_progress": in_progress(), "agent": agent.state_dict(), "curriculum": curriculum.state_dict(), "step": step,
                      "episodes": episodes, "updates": agent.updates, "config": to_dict(cfg),
                      "rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
                      **method.representation.policy_fields(rep), "method": cfg.method,
