@@ -37,13 +37,16 @@ def replacing(path):
             tmp.unlink()
 
 
-def write_text(path, text: str, fsync: bool = False):
-    with replacing(path) as tmp:
-        with open(tmp, "w", newline="") as f:
+def write_text(path, text: str, fsync: bool = False, resume: str = ""):
+    """Write ``text`` atomically; a full disk or a read-only folder is an :class:`OutputError` naming ``path``."""
+    try:
+        with replacing(path) as tmp, open(tmp, "w", newline="") as f:
             f.write(text)
             if fsync:
                 f.flush()
                 os.fsync(f.fileno())
+    except OSError as e:
+        raise output_error(e, path, resume=resume) from None
 
 
 def write_bytes(path, data, resume: str = "", before_rename=None) -> None:
@@ -98,19 +101,26 @@ _WHY = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota e
         errno.EEXIST: "a file stands where a folder is needed", errno.ENOTDIR: "a file stands where a folder is needed",
         errno.EISDIR: "a folder stands where a file is needed"}
 DISK_ERRNOS = frozenset(_WHY)
+DEFAULT_RESUME = "run the same command again"
 """errno values :func:`output_error` names (everything else is re-raised as it is)."""
 
 
 def output_error(err: BaseException, path, written: int | None = None, resume: str = "") -> BaseException:
     """The :class:`OutputError` for an OSError met while writing ``path`` (``err`` itself for other errors or an
-    OutputError already): why (from its errno), how many bytes were written, what to do."""
-    if isinstance(err, OutputError) or not isinstance(err, OSError) or err.errno not in DISK_ERRNOS:
+    OutputError already, with ``resume`` put in place of the default advice): why (from its errno), how many bytes
+    were written, what to do."""
+    if isinstance(err, OutputError):
+        text = str(err)
+        if resume and text.endswith(DEFAULT_RESUME) and not text.endswith(resume):
+            return OutputError(err.errno, text[: -len(DEFAULT_RESUME)] + resume)
+        return err
+    if not isinstance(err, OSError) or err.errno not in DISK_ERRNOS:
         return err
     what = f"; {written} bytes of it were written and removed" if written else ""
     todo = "free space and " if err.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG) else \
         "make the output writable (or choose another) and "
     return OutputError(err.errno, f"{path}: cannot write it: {_WHY[err.errno]}{what}; "
-                                 f"{todo}{resume or 'run the same command again'}")
+                                 f"{todo}{resume or DEFAULT_RESUME}")
 
 
 def check_output_dir(out, what: str = "output") -> bool:

@@ -11,7 +11,7 @@ import csv
 import io
 from pathlib import Path
 
-from .atomic import write_text
+from .atomic import output_error, write_text
 
 
 class CSVLog:
@@ -31,18 +31,24 @@ class CSVLog:
                 rd = csv.DictReader(f)
                 if rd.fieldnames and "step" in rd.fieldnames and set(rd.fieldnames) <= set(self.columns):
                     rows = [r for r in rd if int(float(r["step"])) <= keep_until_step]
-        with self.path.open("w", newline="") as f:
-            w = csv.DictWriter(f, self.columns)
-            w.writeheader()
-            w.writerows(rows)
+        try:
+            with self.path.open("w", newline="") as f:
+                w = csv.DictWriter(f, self.columns)
+                w.writeheader()
+                w.writerows(rows)
+        except OSError as e:  # a full disk, a read-only folder: named
+            raise output_error(e, self.path) from None
 
     def _fmt(self, v):
         return format(v, self.float_format) if self.float_format and isinstance(v, float) else v
 
     def write(self, row: dict):
         """Append one row (missing columns empty, extra keys ignored)."""
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, self.columns).writerow({k: self._fmt(row.get(k, "")) for k in self.columns})
+        try:
+            with self.path.open("a", newline="") as f:
+                csv.DictWriter(f, self.columns).writerow({k: self._fmt(row.get(k, "")) for k in self.columns})
+        except OSError as e:  # a full disk: named (the caller adds how to resume)
+            raise output_error(e, self.path) from None
 
 
 def write_csv_atomic(path, columns, rows):

@@ -103,6 +103,7 @@ def named(err: str, *parts: str) -> None:
     assert "Traceback" not in err, err
     lines = [ln for ln in err.splitlines() if ln.startswith("error: ")]
     assert len(lines) == 1, err
+    print(lines[0], file=sys.__stderr__)  # shown with pytest -s
     for p in parts:
         assert p in lines[0], (p, lines[0])
 
@@ -521,3 +522,21 @@ def test_a_worker_that_dies_while_the_vector_env_starts_is_named():
     with pytest.raises(WorkerDied, match=r"while the envs were starting .*: env 1 \(worker pid \d+, exit code -9, "
                                          r"episode seed None\)"):
         _StartGuardedAsyncVectorEnv([ok, dies], context="spawn")
+
+
+@pytest.mark.timeout(180)
+def test_trainer_disk_full_at_a_later_checkpoint_keeps_the_last_one_and_resumes_from_it(art, mounts, capsys):
+    from training.train import main as train_main
+
+    d = mounts.tmpfs("later", size_kb=300)  # one checkpoint (~200 kB) fits, a second beside it does not
+    out = d / "run"
+    assert train_main(TRAIN_ARGS(art, out, steps=240)) == 2
+    named(capsys.readouterr().err, "checkpoint.pt: cannot write it: no space left on the device",
+          "run the same command again: it resumes from the checkpoint of step 60")
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == 60
+    atomic.verify(out / "checkpoint.pt")  # the good one, untouched
+    subprocess.run(["mount", "-o", "remount,size=8m", str(d)], check=True)  # space freed
+    assert train_main(TRAIN_ARGS(art, out, steps=240)) == 0
+    err = capsys.readouterr().err
+    assert "resuming" in err and "at step 60 of 240" in err
+    assert atomic.torch_load(out / "policy.pt", "policy")["step"] == 240

@@ -320,7 +320,7 @@ def _train(cfg: VAEConfig, out: Path, ck, ck_path: Path, device: torch.device, _
             obj.update({"optimizer": run.opt.state_dict(), "rng": _rng_state(), "loader": loader.kind,
                         "split": split_info, "history": history})
         torch_save(obj, path, "VAE checkpoint", resume=f"run the same command again: it resumes from {ck_path}"
-                   if ck_path.is_file() else "")
+                   if ck_path.is_file() else "run the same command again (no checkpoint yet: it starts from step 0)")
 
     term_names = list(heads) + ["kl"]
     train_csv = CSVLog(out / "train.csv", ["step", "epoch", "loss"] + term_names + ["kl_scale", "lr", "img_per_s"],
