@@ -96,11 +96,10 @@ class PrivilegedPolicy:
     """Greedy evaluation of a trained ours_priv policy.pt with evaluation.evaluate.run_episode."""
 
     def __init__(self, policy_path):
-        import torch
-
+        from sumo_bev.atomic import torch_load
         from training.latent_env import FrozenRepresentation
 
-        meta = torch.load(policy_path, map_location="cpu", weights_only=True)
+        meta = torch_load(policy_path, "policy checkpoint")  # checked against its sidecar
         self.rep = FrozenRepresentation(meta["encoder"], use_hazard=True)
         self.q = DQNAgent.greedy_network(meta, self.rep.state_dim + N_EXTRA, int(meta["n_actions"]))
         self.driver, self.env = RuleDriver(), None

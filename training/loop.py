@@ -28,8 +28,12 @@ loop passes as :class:`training.agents.base.LoopSettings`).
   steps/s). Checkpoints (``checkpoint.pt``: networks, optimiser, counters, RNG states,
   curriculum; replay buffer in ``replay.npz`` when ``save_replay``; with ``keep_snapshots = N``
   the policies of the last N checkpoints in ``snapshots/``, for evaluation.select) are written
-  atomically; running the same command again resumes (new episodes start from the restored
-  agent; SUMO's mid-episode state is not saved). ``policy.pt`` (training/policy_file.py) is written
+  atomically with a SHA-256 sidecar (sumo_bev.atomic.torch_save: NaN / inf refused, checked on load)
+  every ``checkpoint_every`` decisions or ``checkpoint_every_s`` wall seconds; running the same command
+  again resumes (new episodes start from the restored agent; SUMO's mid-episode state is not saved:
+  the episodes in progress at the checkpoint get their ``episodes.csv`` rows on resume, ``interrupted = 1``).
+  The output folder is checked before any work; a start that fails removes the folder it made; a full
+  disk is a named OutputError saying from which checkpoint the same command resumes. ``policy.pt`` (training/policy_file.py) is written
   when the run reaches ``total_steps``. ``summary.json`` gives this start's
   seconds (``time_s``) and, over every start, ``starts`` and ``wall_s_all_starts`` (each
   earlier start counted up to its last checkpoint: the time of the steps that were kept).
