@@ -101,8 +101,9 @@ _WHY = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota e
         errno.EEXIST: "a file stands where a folder is needed", errno.ENOTDIR: "a file stands where a folder is needed",
         errno.EISDIR: "a folder stands where a file is needed"}
 DISK_ERRNOS = frozenset(_WHY)
-DEFAULT_RESUME = "run the same command again"
 """errno values :func:`output_error` names (everything else is re-raised as it is)."""
+DEFAULT_RESUME = "run the same command again"
+"""What an :class:`OutputError` advises when its writer gives nothing more precise."""
 
 
 def output_error(err: BaseException, path, written: int | None = None, resume: str = "") -> BaseException:

@@ -540,3 +540,27 @@ def test_trainer_disk_full_at_a_later_checkpoint_keeps_the_last_one_and_resumes_
     err = capsys.readouterr().err
     assert "resuming" in err and "at step 60 of 240" in err
     assert atomic.torch_load(out / "policy.pt", "policy")["step"] == 240
+
+
+@pytest.mark.timeout(120)
+def test_a_run_whose_weights_turn_nan_stops_named_and_keeps_its_last_good_checkpoint(art, tmp_path, monkeypatch,
+                                                                                    capsys):
+    from training.train import main as train_main
+
+    real = atomic.torch_save
+    calls = []
+
+    def save(obj, path, *a, **k):  # the networks diverge after the first checkpoint
+        calls.append(obj["step"])
+        if len(calls) > 1:
+            obj = {**obj, "agent": {**obj["agent"], "q": {kk: torch.full_like(v, float("nan")) if v.is_floating_point()
+                                                          else v for kk, v in obj["agent"]["q"].items()}}}
+        return real(obj, path, *a, **k)
+
+    monkeypatch.setattr("training.loop.save_atomic", save)
+    out = tmp_path / "run"
+    assert train_main(TRAIN_ARGS(art, out)) == 2
+    named(capsys.readouterr().err, f"{out / 'checkpoint.pt'}: refusing to write a training checkpoint with non-finite "
+                                   f"values (agent.q.", "the file on disk is left as it was")
+    ck = atomic.torch_load(out / "checkpoint.pt")
+    assert ck["step"] == 60 and atomic.nonfinite(ck) is None and not (out / "policy.pt").exists()
