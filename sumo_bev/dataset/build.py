@@ -218,6 +218,15 @@ def _run_ray(cfg_dict, out, workers, todo, enough, on_done, address):
                     break
                 ready, running = ray.wait(running, num_returns=1)
                 for r in ready:
-                    on_done(ray.get(r))
+                    try:
+                        entry = ray.get(r)
+                    except Exception as e:  # a task's named error (a full disk): as it is, not Ray's wrapping
+                        from ..atomic import OutputError
+
+                        cause = getattr(e, "cause", None)
+                        if isinstance(cause, OutputError):
+                            raise OutputError(*cause.args) from None
+                        raise
+                    on_done(entry)
     except ExecutorError as e:
         raise DatasetError(str(e)) from None
