@@ -142,13 +142,13 @@ def test_a_killed_node_fails_its_unit_by_name_and_the_next_start_resumes_it(tmp_
         assert not _unit_processes(root)
         assert not _lock_path(root, AGENT).exists()
 
-        # the next start (a new second node has joined): only the agent, from its checkpoint, and its evaluation
+        # the next start (a new second node has joined): only the agent, from its checkpoint, its selection and evaluation
         cluster.add_node(num_cpus=1, resources={"worker": 1})
         driver = _pipeline(tmp_path / "kill.yaml", root, "--ray-address", cluster.address, env=env)
         out, _ = driver.communicate(timeout=240)
         assert driver.returncode == 0, out[-3000:]
         outputs = json.loads((root / "outputs.json").read_text())
-        assert outputs["ran"] == 2 and outputs["failed"] == []
+        assert outputs["ran"] == 3 and outputs["failed"] == []  # the agent, its snapshot selection, its evaluation
         summary = json.loads((ck.parent / "summary.json").read_text())
         assert summary["steps"] == 1500 and summary["starts"] == 2  # resumed, not started over
         rows = read_units(root / "units.csv")

@@ -469,11 +469,12 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
                      f"FAILED {key} after {time.time() - start:.0f} s: {why} (see {log}; the next start runs it again"
                      f" from its checkpoint)")
     finally:  # stopped (Ctrl-C, SIGTERM) or crashed: stop the children too; they resume from their checkpoints
+        for key, (handle, start, log) in running.items():  # recorded first: a driver that dies while it stops them
+            record(key, "stopped", start, log)             # (Ray's own handling of the signal) keeps the record
         for handle, _start, _log in running.values():
             handle.stop()
-        for key, (handle, start, log) in running.items():
+        for handle, _start, _log in running.values():
             handle.wait_stopped()
-            record(key, "stopped", start, log)
         stack.close()  # Ray shut down (or left) before the figures
         stopped = sys.exc_info()[0] is not None
         try:  # stopped or not: the figures and the report from what is done
