@@ -65,7 +65,7 @@ def _timed_run(method: str, encoder: Path, steps: int, num_envs: int, out: Path,
 
 def _shares(summary: dict, parts: dict) -> dict:
     t = summary["time_s"]
-    total = t["total"]
+    total = t["loop"]  # the loop only: not the last checkpoint, not closing the envs
     parts = {"sumo": parts.get("sumo", 0.0), "raster": parts.get("raster", 0.0), "encoder": t["encode"],
              "dqn_update": t["update"], "act": t["act"], "replay_store": t["store"]}
     parts["env_other"] = t["env"] - parts["sumo"] - parts["raster"]
@@ -227,4 +227,5 @@ def ray_section(args) -> dict:
             "blocks": {k: [round(v, 1) for v in vs] for k, vs in rates.items()},
             "note": ("median over alternating runs (local, ray, ray, local, ...) of the same short training of ours "
                      "(untrained CPU-profile VAE, speed control, default trainer settings, 100 vehicles); the time "
-                     "to start Ray and the actors is not counted (decisions/s starts after the first reset)")}
+                     "to start Ray and the actors, the last checkpoint and closing the actors (Ray's shutdown) are not counted: "
+                     "decisions/s is the loop's, from the first reset to the last decision")}

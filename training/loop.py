@@ -584,6 +584,7 @@ def _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_c
         if bar is not None:
             bar.close()
         tb.close()
+    loop_s = time.time() - t0  # the loop's wall time: steps_per_s leaves out the last checkpoint and closing the envs
     try:
         checkpoint(snapshot=step >= cfg.total_steps)
         if step >= cfg.total_steps:
@@ -595,10 +596,11 @@ def _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_c
     times["encode"] = rep.seconds
     times["env"] = times["env_and_encode"] - rep.seconds
     times["total"] = time.time() - t0
+    times["loop"] = loop_s
     summary = {"steps": step, "episodes": episodes, "updates": agent.updates,
                "gradient_steps": agent.gradient_steps, "stage": curriculum.stage,
-               "steps_per_s": (step - step0) / max(time.time() - t0, 1e-9),
-               "sim_s_per_s": sim_s / max(time.time() - t0, 1e-9), "out": str(out), "time_s": times,
+               "steps_per_s": (step - step0) / max(loop_s, 1e-9),
+               "sim_s_per_s": sim_s / max(loop_s, 1e-9), "out": str(out), "time_s": times,
                "starts": starts, "wall_s_all_starts": wall_before + times["total"]}
     try:
         write_text(out / "summary.json", json.dumps(summary, indent=1))
