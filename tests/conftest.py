@@ -8,6 +8,7 @@ leaves one open.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -139,3 +140,31 @@ def blobs(mask):
 
     n, _, stats, cent = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     return [(cent[i] + 0.5, stats[i]) for i in range(1, n)]
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie counts as dead)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().split(")")[-1].split()[0] != "Z"
+
+
+def tiny_profile(**changes):
+    """A pipeline profile of every stage at test size (one dataset, VAE, agent, reference and agent row); ``changes``
+    replace fields."""
+    from evaluation.pipeline import Profile
+
+    base = dict(
+        name="tiny", frames=30, vae_profile="cpu", vae_max_steps=4, table_methods=["ours"], scenarios=["intersection5"],
+        seeds=[0], rl_steps=120, curriculum=[{"vehicles": 0, "steps": 0}], num_envs=1, jobs=2, workers=1,
+        eval_vehicles=[10], eval_runs=1, eval_episodes=1, generalise=False, record=0, references=["rule"],
+        dataset={"scenarios": ["intersection5"], "episodes_per_shard": 1, "vehicles": 20, "episode_s": 8.0,
+                 "warmup_s": 5.0, "frame_every": 4},
+        vae_overrides={"channels": 8, "batch_size": 8},
+        rl_overrides={"learning_starts": 50, "batch_size": 16, "buffer_size": 1000, "progress": False,
+                      "env": {"sim": {"warmup_s": 3, "episode_length_s": 10}, "decision_s": 0.1}},
+        eval_env={"sim": {"warmup_s": 3, "episode_length_s": 10}})
+    return Profile(**{**base, **changes})

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import tiny_profile  # noqa: E402
 from evaluation.pipeline import Profile, is_done, load_profile, plan, profile_names
 from evaluation.pipeline.plan import learns_from_pixels
 from evaluation.pipeline.runner import run
@@ -125,16 +126,7 @@ def test_the_papers_numbers_are_data_checked_against_the_method_registry(tmp_pat
         load_paper_numbers(tmp_path / "n.yaml")
 
 
-TINY = Profile(
-    name="tiny", frames=30, vae_profile="cpu", vae_max_steps=4, table_methods=["ours"], scenarios=["intersection5"],
-    seeds=[0], rl_steps=120, curriculum=[{"vehicles": 0, "steps": 0}], num_envs=1, jobs=2, workers=1,
-    eval_vehicles=[10], eval_runs=1, eval_episodes=1, generalise=False, record=0, references=["rule"],
-    dataset={"scenarios": ["intersection5"], "episodes_per_shard": 1, "vehicles": 20, "episode_s": 8.0,
-             "warmup_s": 5.0, "frame_every": 4},
-    vae_overrides={"channels": 8, "batch_size": 8},
-    rl_overrides={"learning_starts": 50, "batch_size": 16, "buffer_size": 1000, "progress": False,
-                  "env": {"sim": {"warmup_s": 3, "episode_length_s": 10}, "decision_s": 0.1}},
-    eval_env={"sim": {"warmup_s": 3, "episode_length_s": 10}})
+TINY = tiny_profile()
 
 
 def test_tiny_profile_runs_every_stage_in_child_processes_and_resumes(tmp_path):

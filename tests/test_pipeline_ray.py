@@ -27,22 +27,13 @@ from sumo_bev.config import to_dict, write_yaml
 
 ray = pytest.importorskip("ray")
 
+from conftest import tiny_profile  # noqa: E402
 from evaluation.pipeline import Profile, is_done, plan, read_units  # noqa: E402
 from evaluation.pipeline.runner import RESOURCES_ENV, _lock_path  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
-SMALL = Profile(
-    name="small", frames=30, vae_profile="cpu", vae_max_steps=4, table_methods=["ours"], scenarios=["intersection5"],
-    seeds=[0], rl_steps=120, curriculum=[{"vehicles": 0, "steps": 0}], num_envs=1, jobs=2, workers=1,
-    eval_vehicles=[10], eval_runs=1, eval_episodes=1, generalise=False, record=0, references=["rule"],
-    latent_figures=False,
-    dataset={"scenarios": ["intersection5"], "episodes_per_shard": 1, "vehicles": 20, "episode_s": 8.0,
-             "warmup_s": 5.0, "frame_every": 4},
-    vae_overrides={"channels": 8, "batch_size": 8},
-    rl_overrides={"learning_starts": 50, "batch_size": 16, "buffer_size": 1000, "progress": False,
-                  "env": {"sim": {"warmup_s": 3, "episode_length_s": 10}, "decision_s": 0.1}},
-    eval_env={"sim": {"warmup_s": 3, "episode_length_s": 10}})
+SMALL = tiny_profile(name="small", latent_figures=False)
 """The demo profile's graph (one dataset, one VAE, one agent, a reference row and the agent's row, the report)
 at the size of tests/test_pipeline.py's TINY: the demo profile itself took 16 min under --executor ray here (2 cores
 shared with other jobs, 2026-12-18; its VAE alone 11 min), too long for CI."""

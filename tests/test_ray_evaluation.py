@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import process_alive
 from evaluation.episodes import evaluate
 from evaluation.protocol import PROTOCOL_KEYS, eval_seed
 from sumo_bev.procs import WorkerDied
@@ -61,13 +62,6 @@ def _descendants(pid: int) -> dict[int, str]:
     return out
 
 
-def _alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return False
-
-
 def _actor_pids() -> list[int]:
     return sorted(p for p, c in _descendants(os.getpid()).items() if c.startswith("ray::EvaluationActor"))
 
@@ -101,7 +95,7 @@ class Watch:
     def left_behind(self, within_s: float = 10.0) -> dict[int, str]:
         deadline = time.time() + within_s
         while True:
-            left = {p: c for p, c in self.seen.items() if _alive(p)}
+            left = {p: c for p, c in self.seen.items() if process_alive(p)}
             if not left or time.time() > deadline:
                 return left
             time.sleep(0.2)

@@ -17,6 +17,7 @@ import torch
 ray = pytest.importorskip("ray")
 
 from sumo_bev.distributed import ray_session  # noqa: E402
+from conftest import process_alive  # noqa: E402
 from training.loop import Stage, TrainConfig, train  # noqa: E402
 from training.vae.checkpoint import write_untrained_checkpoint  # noqa: E402
 from training.vector import WorkerDied, make_vector_env  # noqa: E402
@@ -24,20 +25,11 @@ from training.vector import WorkerDied, make_vector_env  # noqa: E402
 KW = dict(scenario="intersection4", vehicles=0, control="speed", sim={"warmup_s": 0.5, "episode_length_s": 2.0})
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    with open(f"/proc/{pid}/stat") as f:  # a zombie is dead for our purpose
-        return f.read().split(")")[-1].split()[0] != "Z"
-
-
 def _gone(pids, within_s: float = 15.0) -> bool:
     deadline = time.time() + within_s
-    while time.time() < deadline and any(_alive(p) for p in pids):
+    while time.time() < deadline and any(process_alive(p) for p in pids):
         time.sleep(0.1)
-    return not any(_alive(p) for p in pids)
+    return not any(process_alive(p) for p in pids)
 
 
 @pytest.mark.timeout(120)

@@ -13,20 +13,12 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import process_alive
 from training.loop import Stage, TrainConfig, train
 from training.vae.checkpoint import write_untrained_checkpoint
 from training.vector import GuardedVectorEnv, WorkerDied, make_vector_env
 
 KW = dict(scenario="intersection4", vehicles=0, control="speed", sim={"warmup_s": 0.5})
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    with open(f"/proc/{pid}/stat") as f:  # a zombie is dead for our purpose
-        return f.read().split(")")[-1].split()[0] != "Z"
 
 
 @pytest.mark.timeout(120)
@@ -109,6 +101,6 @@ def test_dataset_workers_exit_when_their_parent_is_killed(tmp_path):
     finally:
         p.wait()
     deadline = time.time() + 10
-    while time.time() < deadline and any(_alive(k) for k in kids):
+    while time.time() < deadline and any(process_alive(k) for k in kids):
         time.sleep(0.1)
-    assert not any(_alive(k) for k in kids), "pool workers outlived their killed parent"
+    assert not any(process_alive(k) for k in kids), "pool workers outlived their killed parent"
