@@ -194,8 +194,10 @@ class TrainConfig:
     'local') cannot step during the update, but the order is the same, so the numbers do not depend on where the
     envs run."""
     torch_threads: int = 0
-    """torch CPU threads in the trainer; 0 = 1 when num_envs > 1 or executor 'ray' (OpenMP spin-waiting threads otherwise
-    starve the SUMO worker processes: measured 6 vs 50+ steps/s on 2 cores), else torch's default."""
+    """torch CPU threads in the trainer; 0 = 1. More threads spin-wait in OpenMP whenever another process holds a core:
+    measured 6 vs 50+ steps/s beside SUMO worker processes on 2 cores, and, with one in-process env beside one other
+    busy process, 1.5-2.8 against 69 decisions/s (2026-12-18). Set it above 1 on a machine with cores to spare
+    (e.g. a GPU box that runs nothing else)."""
 
     def validate(self, where=""):
         from .affordances import names_problem
@@ -351,8 +353,7 @@ def _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_c
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     device = resolve_device(cfg.device)
-    if cfg.torch_threads > 0 or cfg.num_envs > 1 or cfg.executor == "ray":
-        torch.set_num_threads(cfg.torch_threads or 1)
+    torch.set_num_threads(cfg.torch_threads or 1)
 
     # method: representation (fails early on a missing or mismatched encoder), agent, replay
     method.representation.check(cfg, cfg.method)
