@@ -43,6 +43,7 @@ import json
 import sys
 from pathlib import Path
 
+from sumo_bev.bridge import SimulationError
 from sumo_bev.config import ConfigError, parse_sets
 from sumo_bev.distributed import ExecutorError
 from sumo_bev.procs import WorkerDied
@@ -109,7 +110,7 @@ def run_cli(a, style: str = "separate", title: str = "", extra_config: dict | No
                        record_scale=a.record_scale, workers=a.workers, threads=a.threads, progress=not a.no_progress,
                        style=style, title=title, extra_config=extra_config, acts=per["act"],
                        executor=a.executor, ray_address=a.ray_address)
-    except (ConfigError, ExecutorError, FileNotFoundError, ValueError, WorkerDied) as e:
+    except (ConfigError, ExecutorError, FileNotFoundError, ValueError, WorkerDied, SimulationError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(Path(res["out"], "tables.md").read_text())

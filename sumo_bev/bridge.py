@@ -54,7 +54,7 @@ class SumoBridge:
         self.libsumo = libsumo
         self.scenario = scenario
         self.cfg = cfg
-        xml = "<additional>\n" + vtypes_xml(cfg.traffic, "    ", cfg.ego.length_m, cfg.ego.width_m) + "\n</additional>\n"
+        xml = "<additional>\n" + vtypes_xml(cfg.traffic, "    ", cfg.ego.length_m, cfg.ego.width_m, cfg.ego.vclass) + "\n</additional>\n"
         key = hashlib.sha1(xml.encode()).hexdigest()[:12]
         self.vtypes_file = cache_subdir("vtypes") / f"vtypes-{key}.add.xml"
         if not (self.vtypes_file.is_file() and self.vtypes_file.read_text() == xml):

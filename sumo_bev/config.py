@@ -193,6 +193,17 @@ def need(cond: bool, where: str, name: str, msg: str):
         raise ConfigError(f"{where + '.' if where else ''}{name}: {msg}")
 
 
+VCLASSES = ("passenger", "private", "taxi", "bus", "coach", "delivery", "truck", "trailer", "emergency", "motorcycle",
+            "moped", "bicycle", "scooter", "evehicle", "army", "authority", "vip", "hov", "custom1", "custom2",
+            "tram", "rail_urban", "rail", "rail_electric", "rail_fast", "ship", "container", "cable_car", "subway",
+            "aircraft", "wheelchair", "drone", "pedestrian")
+"""SUMO's vehicle classes (vClass)."""
+
+
+def need_vclass(vclass: str, where: str) -> None:
+    need(vclass in VCLASSES, where, "vclass", f"unknown SUMO vehicle class {vclass!r}: choose one of {', '.join(VCLASSES)}")
+
+
 def checker(where: str):
     """``need`` with `where` bound: ``need = checker(where); need(cond, name, msg)``."""
     return lambda cond, name, msg: need(cond, where, name, msg)
@@ -267,6 +278,8 @@ class EgoConfig:
     tracker_lookahead_s: float = 0.8
     """Pure-pursuit look-ahead time for control='speed' (distance = max(min, v*t))."""
     tracker_lookahead_min_m: float = 4.0
+    vclass: str = "passenger"
+    """SUMO vehicle class of the ego: its route, lanes and the drawn road use only lanes this class may drive."""
 
     def validate(self, where=""):
         for n in ("length_m", "width_m", "wheelbase_m", "max_steer_deg", "max_accel", "max_brake", "max_speed"):
@@ -275,6 +288,7 @@ class EgoConfig:
         need(0 <= self.initial_speed <= self.max_speed, where, "initial_speed", "must be in [0, max_speed]")
         need(len(self.accel_levels) >= 1 and all(-1 <= a <= 1 for a in self.accel_levels), where, "accel_levels", "needs values in [-1, 1]")
         need(len(self.steer_levels) >= 1 and all(-1 <= a <= 1 for a in self.steer_levels), where, "steer_levels", "needs values in [-1, 1]")
+        need_vclass(self.vclass, where)
 
 
 REWARD_PRESETS: dict[str, dict] = {
@@ -374,6 +388,8 @@ class TrafficConfig:
     """If not empty: each episode draws its vehicle count from this list (uniformly, from the episode
     seed's own stream), replacing `vehicles`; a reset option 'vehicles' still wins. A mixed-density
     training stage (training curricula) uses it; [] = always `vehicles`."""
+    vclass: str = "passenger"
+    """SUMO vehicle class of the background vehicles (their routes and lanes)."""
 
     def validate(self, where=""):
         need(self.vehicles >= 0, where, "vehicles", f"must be >= 0, got {self.vehicles}")
@@ -381,6 +397,7 @@ class TrafficConfig:
         need(all(isinstance(v, int) and v >= 0 for v in self.vehicles_mix), where, "vehicles_mix",
              f"must be a list of vehicle counts >= 0, got {self.vehicles_mix!r}")
         need(0.0 <= self.ignore_foe_prob <= 1.0, where, "ignore_foe_prob", f"must be in [0, 1], got {self.ignore_foe_prob}")
+        need_vclass(self.vclass, where)
 
 
 @dataclass

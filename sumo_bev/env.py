@@ -31,7 +31,7 @@ from .config import ConfigError, EnvConfig, merge
 from .ego import EgoState, action_table, pure_pursuit, step_bicycle
 from .events import EventDetector, leader_gap
 from .geometry import Boxes, front_from_centre, wrap_angle
-from .netmap import NetMap
+from .netmap import DEFAULT_VCLASS, NetMap
 from .raster import BEVRenderer
 from .scenario import Scenario, load
 from .traffic import check_capacity, start_traffic
@@ -77,7 +77,13 @@ class SumoBEVEnv(gym.Env):
         self.actions = action_table(c.ego, c.control)
         self.action_space = gym.spaces.Discrete(len(self.actions))
         self.observation_space = gym.spaces.Box(0, 255, (len(CHANNELS), c.bev.height, c.bev.width), np.uint8)
-        self.renderer = BEVRenderer(c.bev, self.nm)
+        from .region import ego_reach
+        from .scenario import check_classes
+
+        if (c.ego.vclass, c.traffic.vclass) != (DEFAULT_VCLASS, DEFAULT_VCLASS):   # load() checked the default
+            check_classes(self.scenario, self.nm, c.ego.vclass, c.traffic.vclass)
+        self._reach = ego_reach(self.nm, self.scenario.spec.ego, c.ego.vclass)
+        self.renderer = BEVRenderer(c.bev, self.nm, c.ego.vclass, self._reach)
         self._render_renderer = None
         self.bridge = SumoBridge(self.scenario, c)
         ep = self.scenario.spec.episode
@@ -135,10 +141,10 @@ class SumoBEVEnv(gym.Env):
         # ego start, goal, route
         start = spec.ego.starts[int(rng.integers(len(spec.ego.starts)))]
         goal = spec.ego.goals[int(rng.integers(len(spec.ego.goals)))]
-        edges = self.nm.shortest_route(start.edge, goal.edge)
+        edges = self.nm.shortest_route(start.edge, goal.edge, self.cfg.ego.vclass)
         if not edges:
             raise SimulationError(f"{self.scenario.yaml_path}: no route from start edge {start.edge!r} to goal edge {goal.edge!r}")
-        self.route, lanes = self.nm.route_centreline(edges)
+        self.route, lanes = self.nm.route_centreline(edges, vclass=self.cfg.ego.vclass)
         self.route_edges = edges
         self.route_lanes = lanes
         """Lane used on each normal route edge (the route centre line follows them)."""
@@ -195,7 +201,7 @@ class SumoBEVEnv(gym.Env):
     def _check_capacity(self, tc) -> None:
         """ConfigError if any vehicle count an episode may use (vehicles, vehicles_mix) does not fit the network."""
         for n in [tc.vehicles, *tc.vehicles_mix]:
-            check_capacity(self.nm, n)
+            check_capacity(self.nm, n, vclass=tc.vclass)
 
     def _observe(self):
         ids = self.bridge.vehicle_ids()
@@ -356,7 +362,7 @@ class SumoBEVEnv(gym.Env):
         if not hasattr(self, "ego"):
             raise RuntimeError("render() called before reset()")
         if self._render_renderer is None:
-            self._render_renderer = BEVRenderer(self.cfg.render.bev, self.nm)
+            self._render_renderer = BEVRenderer(self.cfg.render.bev, self.nm, self.cfg.ego.vclass, self._reach)
         return to_rgb(self._render_obs(self._render_renderer))
 
     def close(self):

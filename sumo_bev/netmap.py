@@ -3,6 +3,10 @@
 Holds lane shapes and widths, junction polygons, signal-controlled stop lines and the
 paths of controlled links through junctions, and turns an edge route into the centre
 line the ego should follow (through internal lanes).
+
+Routes, lane choice and the drawn road are for one SUMO vehicle class (``vclass``,
+default :data:`DEFAULT_VCLASS`): a lane that class may not use (sidewalk, cycleway, rail,
+bus lane) is neither routed over nor drawn.
 """
 from __future__ import annotations
 
@@ -14,6 +18,9 @@ import numpy as np
 
 from .geometry import Polyline, offset_polyline
 
+DEFAULT_VCLASS = "passenger"
+"""SUMO vehicle class of the ego and the background traffic unless configured otherwise."""
+
 
 @dataclass
 class Lane:
@@ -23,6 +30,11 @@ class Lane:
     shape: np.ndarray  # (K,2)
     width: float
     internal: bool
+    allowed: frozenset = frozenset()
+    """SUMO vehicle classes permitted on the lane."""
+
+    def allows(self, vclass: str) -> bool:
+        return vclass in self.allowed
 
 
 @dataclass
@@ -56,8 +68,12 @@ class NetMap:
                 shape = np.asarray(ln.getShape(), dtype=np.float64)
                 if len(shape) < 2:
                     continue
-                self.lanes[ln.getID()] = Lane(ln.getID(), edge.getID(), ln.getIndex(), shape, float(ln.getWidth()), internal)
-        self.junction_shapes = [np.asarray(n.getShape(), dtype=np.float64) for n in net.getNodes() if len(n.getShape()) >= 3]
+                self.lanes[ln.getID()] = Lane(ln.getID(), edge.getID(), ln.getIndex(), shape, float(ln.getWidth()), internal,
+                                                 frozenset(ln.getPermissions()))
+        nodes = [n for n in net.getNodes() if len(n.getShape()) >= 3]
+        self.junction_shapes = [np.asarray(n.getShape(), dtype=np.float64) for n in nodes]
+        self._junction_classes = [frozenset().union(*(ln.getPermissions() for e in n.getIncoming() + n.getOutgoing()
+                                                      for ln in e.getLanes())) for n in nodes]
         xmin, ymin, xmax, ymax = net.getBoundary()
         self.bounds = (float(xmin), float(ymin), float(xmax), float(ymax))
         self.tls_links: list[TLSLink] = []
@@ -96,6 +112,19 @@ class NetMap:
     def edge_lanes(self, edge_id: str) -> list[Lane]:
         return [self.lanes[ln.getID()] for ln in self._net.getEdge(edge_id).getLanes()]
 
+    def edge_allows(self, edge_id: str, vclass: str = DEFAULT_VCLASS) -> bool:
+        """Whether some lane of the edge admits `vclass`."""
+        return self._net.getEdge(edge_id).allows(vclass)
+
+    def edge_classes(self, edge_id: str) -> set[str]:
+        """The vehicle classes some lane of the edge admits."""
+        return set().union(*(ln.getPermissions() for ln in self._net.getEdge(edge_id).getLanes()))
+
+    @property
+    def sumolib_net(self):
+        """The sumolib network (read with internal edges); for topology queries this class does not wrap."""
+        return self._net
+
     def is_reverse(self, a: str, b: str) -> bool:
         """Whether edge b runs between the same nodes as edge a, the other way."""
         ea, eb = self._net.getEdge(a), self._net.getEdge(b)
@@ -104,9 +133,10 @@ class NetMap:
     def route_length(self, edges: list[str]) -> float:
         return float(sum(self.edge_length(e) for e in edges))
 
-    def shortest_route(self, a: str, b: str) -> list[str] | None:
-        """Edge ids of the shortest path from edge a to edge b (None if unreachable)."""
-        path, _ = self._net.getShortestPath(self._net.getEdge(a), self._net.getEdge(b))
+    def shortest_route(self, a: str, b: str, vclass: str = DEFAULT_VCLASS) -> list[str] | None:
+        """Edge ids (normal edges only) of the shortest path from edge a to edge b over lanes and connections
+        `vclass` may use (None if unreachable)."""
+        path, _ = self._net.getShortestPath(self._net.getEdge(a), self._net.getEdge(b), vClass=vclass)
         return [e.getID() for e in path] if path else None
 
     def link_for(self, from_lane: str, next_lane: str) -> TLSLink | None:
@@ -166,32 +196,39 @@ class NetMap:
         return links
 
     # ---- drawing primitives (world frame) --------------------------------------------
-    def lane_polygons(self, internal: bool | None = None):
-        """Per lane, the quads of its segments (each (4,2)), the lane's area as convex pieces."""
+    def lane_polygons(self, internal: bool | None = None, vclass: str | None = DEFAULT_VCLASS):
+        """Per lane that admits `vclass` (None: every lane), the quads of its segments (each (4,2), world
+        frame, metres), the lane's area as convex pieces."""
         for lane in self.lanes.values():
-            if internal is not None and lane.internal != internal:
+            if (internal is not None and lane.internal != internal) or (vclass is not None and not lane.allows(vclass)):
                 continue
             left = offset_polyline(lane.shape, lane.width / 2)
             right = offset_polyline(lane.shape, -lane.width / 2)
             for i in range(len(lane.shape) - 1):
                 yield np.stack([left[i], left[i + 1], right[i + 1], right[i]])
 
-    def lane_boundaries(self):
-        """Lane boundary polylines of normal lanes (both sides of each lane)."""
+    def junction_polygons(self, vclass: str | None = DEFAULT_VCLASS) -> list[np.ndarray]:
+        """Junction outlines (world frame) of the nodes that some lane admitting `vclass` (None: any) enters or leaves."""
+        return [p for p, cls in zip(self.junction_shapes, self._junction_classes) if vclass is None or vclass in cls]
+
+    def lane_boundaries(self, vclass: str | None = DEFAULT_VCLASS):
+        """Lane boundary polylines of normal lanes admitting `vclass` (None: every lane), both sides of each lane."""
         out = []
         for lane in self.lanes.values():
-            if lane.internal:
+            if lane.internal or (vclass is not None and not lane.allows(vclass)):
                 continue
             out.append(offset_polyline(lane.shape, lane.width / 2))
             out.append(offset_polyline(lane.shape, -lane.width / 2))
         return out
 
-    def lane_centres(self):
-        return [lane.shape for lane in self.lanes.values()]
+    def lane_centres(self, vclass: str | None = DEFAULT_VCLASS):
+        """Centre lines (world frame) of the lanes, internal ones included, admitting `vclass` (None: every lane)."""
+        return [lane.shape for lane in self.lanes.values() if vclass is None or lane.allows(vclass)]
 
     # ---- routes ---------------------------------------------------------------------
-    def route_centreline(self, edges: list[str], start_lane: int | None = None) -> tuple[Polyline, list[str]]:
-        """Centre line of the lanes a vehicle takes along `edges`, through junctions.
+    def route_centreline(self, edges: list[str], start_lane: int | None = None,
+                         vclass: str = DEFAULT_VCLASS) -> tuple[Polyline, list[str]]:
+        """Centre line of the lanes a `vclass` vehicle takes along `edges`, through junctions.
 
         Returns the polyline and the lane ids used on each normal edge (the lane the
         vehicle must be in to make its next connection). Where the arriving lane differs
@@ -206,9 +243,9 @@ class NetMap:
         for i in range(len(edges) - 1):
             e = self._net.getEdge(edges[i])
             nxt = self._net.getEdge(edges[i + 1])
-            options = e.getOutgoing().get(nxt, [])
+            options = e.getAllowedOutgoing(vclass).get(nxt, [])
             if not options:
-                raise ValueError(f"route is not connected: {edges[i]} -> {edges[i + 1]}")
+                raise ValueError(f"route is not connected for {vclass} vehicles: {edges[i]} -> {edges[i + 1]}")
             pick = None
             if arrive is not None:
                 pick = next((c for c in options if c.getFromLane().getIndex() == arrive), None)
@@ -224,8 +261,11 @@ class NetMap:
             dep_lane = conns[i].getFromLane().getID() if i < len(conns) else None
             arr_lane = conns[i - 1].getToLane().getID() if i > 0 else None
             if dep_lane is None and arr_lane is None:  # single-edge route
-                idx = start_lane if start_lane is not None else 0
-                dep_lane = f"{edge_id}_{min(idx, len(self.edge_lanes(edge_id)) - 1)}"
+                lanes = self.edge_lanes(edge_id)
+                idx = min(start_lane, len(lanes) - 1) if start_lane is not None else 0
+                if not lanes[idx].allows(vclass):
+                    idx = next((ln.index for ln in lanes if ln.allows(vclass)), idx)
+                dep_lane = f"{edge_id}_{idx}"
             a = self.lanes[arr_lane or dep_lane].shape
             d = self.lanes[dep_lane or arr_lane].shape
             lanes_used.append(dep_lane or arr_lane)

@@ -21,7 +21,8 @@ import numpy as np
 from .channels import CHANNELS, INDEX, TL_CHANNEL
 from .config import BEVConfig
 from .geometry import Boxes, box_corners
-from .netmap import NetMap
+from .netmap import DEFAULT_VCLASS, NetMap
+from .region import static_window
 
 SHIFT = 4  # sub-pixel bits for cv2 drawing
 SCALE = float(1 << SHIFT)
@@ -44,31 +45,30 @@ SIGNAL_CACHE_SIZE = 1024
 
 
 class StaticMap:
-    """Road, lane lines and lane centres of a network, rendered once in world coordinates.
+    """Road, lane lines and lane centres of the lanes `vclass` may use, rendered once in world coordinates.
+
+    Covers the net grown by `margin_m`, or only the ego's `reach` when the net is large (see region.py).
 
     Image (Hs, Ws, 3) uint8; pixel (v, u) covers world x in [x0 + u*mpp, x0 + (u+1)*mpp),
     y in (y1 - (v+1)*mpp, y1 - v*mpp] (north up).
     """
 
-    def __init__(self, nm: NetMap, mpp: float, margin_m: float):
-        xmin, ymin, xmax, ymax = nm.bounds
-        self.x0, self.y1 = xmin - margin_m, ymax + margin_m
-        w = int(math.ceil((xmax - xmin + 2 * margin_m) / mpp))
-        h = int(math.ceil((ymax - ymin + 2 * margin_m) / mpp))
+    def __init__(self, nm: NetMap, mpp: float, margin_m: float, vclass: str = DEFAULT_VCLASS, reach=None):
+        self.x0, self.y1, w, h = static_window(nm.bounds, mpp, margin_m, reach)
         if w * h > MAX_STATIC_PIXELS:
-            raise ValueError(f"network {nm.net_file.name} spans {xmax - xmin:.0f} x {ymax - ymin:.0f} m: a {w}x{h} static map at "
-                             f"{mpp:.3f} m/px is too large; use a coarser BEV (fewer pixels per metre)")
+            raise ValueError(f"network {nm.net_file.name}: a {w}x{h} static map of the area the ego can reach at "
+                             f"{mpp:.3f} m/px is too large; use a coarser BEV (fewer pixels per metre) or shorter routes")
         self.mpp = mpp
         self.image = np.zeros((h, w, 3), dtype=np.uint8)
         road = np.zeros((h, w), np.uint8)
         lines = np.zeros((h, w), np.uint8)
         centres = np.zeros((h, w), np.uint8)
-        for quad in nm.lane_polygons():
+        for quad in nm.lane_polygons(vclass=vclass):
             cv2.fillConvexPoly(road, self._px(quad), 255, cv2.LINE_AA, SHIFT)
-        for poly in nm.junction_shapes:
+        for poly in nm.junction_polygons(vclass):
             cv2.fillPoly(road, [self._px(poly)], 255, cv2.LINE_AA, SHIFT)
-        cv2.polylines(lines, [self._px(p) for p in nm.lane_boundaries()], False, 255, STATIC_LINE_PX, cv2.LINE_AA, SHIFT)
-        cv2.polylines(centres, [self._px(p) for p in nm.lane_centres()], False, 255, STATIC_LINE_PX, cv2.LINE_AA, SHIFT)
+        cv2.polylines(lines, [self._px(p) for p in nm.lane_boundaries(vclass)], False, 255, STATIC_LINE_PX, cv2.LINE_AA, SHIFT)
+        cv2.polylines(centres, [self._px(p) for p in nm.lane_centres(vclass)], False, 255, STATIC_LINE_PX, cv2.LINE_AA, SHIFT)
         self.image[..., 0], self.image[..., 1], self.image[..., 2] = road, lines, centres
         self.road = road
 
@@ -91,21 +91,22 @@ class StaticMap:
 
 
 @lru_cache(maxsize=8)
-def static_map(net_file: str, mpp: float, margin_m: float) -> StaticMap:
-    return StaticMap(NetMap.load(net_file), mpp, margin_m)
+def static_map(net_file: str, mpp: float, margin_m: float, vclass: str = DEFAULT_VCLASS, reach=None) -> StaticMap:
+    return StaticMap(NetMap.load(net_file), mpp, margin_m, vclass, reach)
 
 
 class BEVRenderer:
     """Renders (11, H, W) uint8 BEV tensors around the ego for one network."""
 
-    def __init__(self, cfg: BEVConfig, nm: NetMap):
+    def __init__(self, cfg: BEVConfig, nm: NetMap, vclass: str = DEFAULT_VCLASS, reach=None):
+        """vclass: the ego's vehicle class (its lanes are drawn); reach: world box the ego can go to (region.py)."""
         self.cfg = cfg
         self.nm = nm
         self.H, self.W = cfg.height, cfg.width
         self.mpp = cfg.metres_per_pixel
         radius = math.hypot(max(cfg.ahead_m, cfg.behind_m), cfg.side_m)
         self.cull_radius = radius + CULL_MARGIN_M  # metres: a vehicle centre farther cannot touch the window
-        self.static = static_map(str(nm.net_file), self.mpp / 2.0, radius + STATIC_MARGIN_M)
+        self.static = static_map(str(nm.net_file), self.mpp / 2.0, radius + STATIC_MARGIN_M, vclass, reach)
         self._w2s = self.static.world_to_continuous()
         # signal links: path through the junction and stop line, flattened for one transform per frame
         stop_of_lane = {ln: i for i, ln in enumerate(nm.stop_lanes)}

@@ -38,7 +38,11 @@ class ScenarioError(ValueError):
 
 @dataclass
 class NetSpec:
-    """Network sources. Either `net_file` (an already built SUMO net) or plain XML sources."""
+    """Network sources. Either `net_file` (an already built SUMO net) or plain XML sources.
+
+    With `net_file`, a `tls` file or `netconvert_args` rebuild the net through netconvert
+    (``--sumo-net-file``; cached like a plain build): `tls` then replaces the net's signal programs.
+    """
 
     net_file: str | None = None
     nodes: str | None = None
@@ -49,13 +53,20 @@ class NetSpec:
     netconvert_args: list[str] = field(default_factory=list)
 
 
+EdgeId = str | int
+"""An edge id in a scenario YAML: OSM-derived ids such as 23204862 may be written unquoted (read as text)."""
+
+
 @dataclass
 class Spot:
     """A position on an edge: `pos` metres from the edge start, drawn uniformly in ±`jitter`."""
 
-    edge: str
+    edge: EdgeId
     pos: float
     jitter: float = 0.0
+
+    def __post_init__(self):
+        self.edge = str(self.edge)
 
     def validate(self, where=""):
         need(math.isfinite(self.pos) and self.pos >= 0, where, "pos", f"must be a finite number of metres >= 0, got {self.pos}")
@@ -73,8 +84,11 @@ class EgoSpec:
 class SpawnSpec:
     """Background vehicles enter on `entries` and leave on `exits` (routes between every routable pair)."""
 
-    entries: list[str]
-    exits: list[str]
+    entries: list[EdgeId]
+    exits: list[EdgeId]
+
+    def __post_init__(self):
+        self.entries, self.exits = [str(e) for e in self.entries], [str(e) for e in self.exits]
 
 
 @dataclass
@@ -197,7 +211,12 @@ def _sources(spec: ScenarioSpec, yaml_path: Path) -> dict[str, Path]:
     """The network source files a scenario names (net_file, or nodes/edges/connections/tls), checked to exist."""
     ns = spec.net
     if ns.net_file is not None:
-        return {"net_file": _source(yaml_path, ns.net_file, "net_file")}
+        clash = [k for k in ("nodes", "edges", "connections") if getattr(ns, k) is not None]
+        if clash:
+            raise ScenarioError(f"{yaml_path}: net.net_file and net.{clash[0]} exclude each other: give a built net "
+                                f"or plain XML sources")
+        files = {"net_file": _source(yaml_path, ns.net_file, "net_file"), "tls": _source(yaml_path, ns.tls, "tls")}
+        return {k: f for k, f in files.items() if f is not None}
     if ns.nodes is None or ns.edges is None:
         raise ScenarioError(f"{yaml_path}: net needs either 'net_file' or both 'nodes' and 'edges'")
     files = {k: _source(yaml_path, getattr(ns, k), k) for k in ("nodes", "edges", "connections", "tls")}
@@ -221,8 +240,11 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
     """The built .net.xml of a scenario (netconvert once, cached, deterministic)."""
     files = _sources(spec, yaml_path)
     if "net_file" in files:
-        return files["net_file"]
-    args = ["--offset.disable-normalization", "--no-turnarounds", *spec.net.netconvert_args]
+        if len(files) == 1 and not spec.net.netconvert_args:
+            return files["net_file"]
+        args = ["--offset.disable-normalization", *spec.net.netconvert_args]   # keep the built net's options
+    else:
+        args = ["--offset.disable-normalization", "--no-turnarounds", *spec.net.netconvert_args]
     import sumo
 
     key = _hash_key([f.read_bytes() for f in files.values()] + [k.encode() for k in files]
@@ -232,7 +254,7 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
     out = out_dir / f"{spec.name}.net.xml"
     if _cached_net_ok(out_dir, out, key):
         return out
-    flags = {"nodes": "--node-files", "edges": "--edge-files", "connections": "--connection-files", "tls": "--tllogic-files"}
+    flags = {"net_file": "--sumo-net-file", "nodes": "--node-files", "edges": "--edge-files", "connections": "--connection-files", "tls": "--tllogic-files"}
     tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}-", dir=nets))
     try:
         cmd = [sumo_binary("netconvert")]
@@ -349,10 +371,45 @@ def _check_against_net(sc: Scenario) -> None:
             raise ScenarioError(f"{where}: traffic.{grp} is empty")
         for i, e in enumerate(es):
             edge(e, f"traffic.{grp}[{i}]")
-    for s in sc.spec.ego.starts:
-        for g in sc.spec.ego.goals:
-            if not nm.shortest_route(s.edge, g.edge):
-                raise ScenarioError(f"{where}: no route from ego start edge {s.edge!r} to goal edge {g.edge!r}")
+    check_classes(sc, nm)
+
+
+def check_classes(sc: Scenario, nm, ego_vclass: str = "passenger", traffic_vclass: str = "passenger") -> None:
+    """ScenarioError naming the edge unless the ego's starts and goals admit `ego_vclass`, every start routes to
+    every goal for it, the traffic entries and exits admit `traffic_vclass` and each entry reaches an exit and
+    each exit is reached from an entry (U-turns back the same arm do not count)."""
+    where = sc.yaml_path
+
+    def admits(e: str, vc: str, what: str):
+        if not nm.edge_allows(e, vc):
+            cls = ", ".join(sorted(nm.edge_classes(e))) or "no class"
+            raise ScenarioError(f"{where}: {what} is edge {e!r}, whose lanes admit no {vc} vehicle (they admit: {cls}); "
+                                f"choose an edge a {vc} may drive on")
+
+    ego, tr = sc.spec.ego, sc.spec.traffic
+    for grp in ("starts", "goals"):
+        for i, s in enumerate(getattr(ego, grp)):
+            admits(s.edge, ego_vclass, f"ego.{grp}[{i}]")
+    for grp in ("entries", "exits"):
+        for i, e in enumerate(getattr(tr, grp)):
+            admits(e, traffic_vclass, f"traffic.{grp}[{i}]")
+    for s in ego.starts:
+        for g in ego.goals:
+            if not nm.shortest_route(s.edge, g.edge, ego_vclass):
+                raise ScenarioError(f"{where}: no route for a {ego_vclass} vehicle from ego start edge {s.edge!r} to "
+                                    f"goal edge {g.edge!r}")
+
+    def routes(a, b):
+        return a != b and not nm.is_reverse(a, b) and nm.shortest_route(a, b, traffic_vclass)
+
+    for i, a in enumerate(tr.entries):
+        if not any(routes(a, b) for b in tr.exits):
+            raise ScenarioError(f"{where}: traffic.entries[{i}] edge {a!r} reaches none of the exits for a "
+                                f"{traffic_vclass} vehicle")
+    for i, b in enumerate(tr.exits):
+        if not any(routes(a, b) for a in tr.entries):
+            raise ScenarioError(f"{where}: traffic.exits[{i}] edge {b!r} is reached from none of the entries by a "
+                                f"{traffic_vclass} vehicle")
 
 
 # --------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import ConfigError, TrafficConfig
-from .netmap import NetMap
+from .netmap import DEFAULT_VCLASS, NetMap
 
 NORMAL = "bg_normal"
 AGGRESSIVE = "bg_aggressive"
@@ -28,28 +28,29 @@ def _attrs(d: dict) -> str:
     return " ".join(f'{k}="{v}"' for k, v in d.items())
 
 
-def vtypes_xml(tc: TrafficConfig, indent: str = "", ego_length: float = 4.5, ego_width: float = 1.8) -> str:
-    """<vType> elements for the background drivers and the ego."""
-    p = tc.ignore_foe_prob
+def vtypes_xml(tc: TrafficConfig, indent: str = "", ego_length: float = 4.5, ego_width: float = 1.8,
+               ego_vclass: str = DEFAULT_VCLASS) -> str:
+    """<vType> elements for the background drivers (class tc.vclass) and the ego (ego_vclass); lengths in metres."""
+    p, vc = tc.ignore_foe_prob, tc.vclass
     rows = [
-        f'<vType id="{NORMAL}" vClass="passenger" {_attrs(NORMAL_DRIVER)} color="0.7,0.7,0.7"/>',
-        f'<vType id="{AGGRESSIVE}" vClass="passenger" {_attrs(AGGRESSIVE_DRIVER)} '
+        f'<vType id="{NORMAL}" vClass="{vc}" {_attrs(NORMAL_DRIVER)} color="0.7,0.7,0.7"/>',
+        f'<vType id="{AGGRESSIVE}" vClass="{vc}" {_attrs(AGGRESSIVE_DRIVER)} '
         f'jmIgnoreFoeProb="{p}" jmIgnoreJunctionFoeProb="{p}" color="1,0.2,0.2"/>',
-        f'<vType id="{EGO_TYPE}" vClass="passenger" length="{ego_length}" width="{ego_width}" minGap="0" color="0.2,0.4,1"/>',
+        f'<vType id="{EGO_TYPE}" vClass="{ego_vclass}" length="{ego_length}" width="{ego_width}" minGap="0" color="0.2,0.4,1"/>',
     ]
     return "\n".join(indent + r for r in rows)
 
 
-def network_capacity(nm: NetMap) -> int:
-    """Background vehicles the network's normal lanes hold at standstill, bumper to minimum gap."""
+def network_capacity(nm: NetMap, vclass: str = DEFAULT_VCLASS) -> int:
+    """Background vehicles the network's normal lanes admitting `vclass` hold at standstill, bumper to minimum gap."""
     metres = sum(float(np.sum(np.linalg.norm(np.diff(ln.shape, axis=0), axis=1)))
-                 for ln in nm.lanes.values() if not ln.internal)
+                 for ln in nm.lanes.values() if not ln.internal and ln.allows(vclass))
     return int(metres // (NORMAL_DRIVER["length"] + NORMAL_DRIVER["minGap"]))
 
 
-def check_capacity(nm: NetMap, vehicles: int, where: str = "traffic.vehicles") -> None:
-    """ConfigError if `vehicles` exceed what the network can hold (they would wait to enter forever)."""
-    cap = network_capacity(nm)
+def check_capacity(nm: NetMap, vehicles: int, where: str = "traffic.vehicles", vclass: str = DEFAULT_VCLASS) -> None:
+    """ConfigError if `vehicles` exceed what the network's `vclass` lanes can hold (they would wait to enter forever)."""
+    cap = network_capacity(nm, vclass)
     if vehicles > cap:
         raise ConfigError(f"{where}: {vehicles} vehicles do not fit in the network {nm.net_file.name}, which holds "
                           f"about {cap} at standstill; use at most {cap}")
@@ -70,14 +71,14 @@ def start_traffic(bridge, nm: NetMap, spawn, tc: TrafficConfig, rng: np.random.G
     return traffic
 
 
-def demand_routes(nm: NetMap, entries: list[str], exits: list[str]) -> list[list[str]]:
-    """Edge lists between every routable entry/exit pair (U-turns back the same arm excluded)."""
+def demand_routes(nm: NetMap, entries: list[str], exits: list[str], vclass: str = DEFAULT_VCLASS) -> list[list[str]]:
+    """Edge lists between every entry/exit pair routable for `vclass` (U-turns back the same arm excluded)."""
     routes = []
     for a in entries:
         for b in exits:
             if a == b or nm.is_reverse(a, b):
                 continue
-            r = nm.shortest_route(a, b)
+            r = nm.shortest_route(a, b, vclass)
             if r:
                 routes.append(r)
     if not routes:
@@ -94,16 +95,22 @@ class BackgroundTraffic:
     """
 
     def __init__(self, sumo, nm: NetMap, entries: list[str], exits: list[str], tc: TrafficConfig, rng: np.random.Generator):
-        check_capacity(nm, tc.vehicles)
+        check_capacity(nm, tc.vehicles, vclass=tc.vclass)
         self.sumo = sumo
         self.nm = nm
         self.tc = tc
         self.rng = rng
-        self.route_edges = demand_routes(nm, entries, exits)
+        self.route_edges = demand_routes(nm, entries, exits, tc.vclass)
         self.route_ids = []
         for i, edges in enumerate(self.route_edges):
             rid = f"bg_route_{i}"
-            sumo.route.add(rid, edges)
+            try:
+                sumo.route.add(rid, edges)
+            except sumo.TraCIException as e:
+                from .bridge import SimulationError   # (bridge imports this module)
+
+                raise SimulationError(f"SUMO refused background route {rid} {edges[0]!r} -> {edges[-1]!r} "
+                                      f"({len(edges)} edges): {e}") from None
             self.route_ids.append(rid)
         self.n_added = 0
         self.aggressive_ids: set[str] = set()
@@ -118,7 +125,15 @@ class BackgroundTraffic:
         live_aggr = len(self.aggressive_ids)
         typ = AGGRESSIVE if live_aggr < self.target_aggressive else NORMAL
         rid = self.route_ids[int(self.rng.integers(len(self.route_ids)))]
-        self.sumo.vehicle.add(vid, rid, typeID=typ, depart="now", departLane="best", departPos=depart_pos, departSpeed="max")
+        try:
+            self.sumo.vehicle.add(vid, rid, typeID=typ, depart="now", departLane="best", departPos=depart_pos,
+                                  departSpeed="max")
+        except self.sumo.TraCIException as e:
+            from .bridge import SimulationError
+
+            edges = self.route_edges[self.route_ids.index(rid)]
+            raise SimulationError(f"SUMO refused to insert background vehicle {vid} ({self.tc.vclass}) on route "
+                                  f"{edges[0]!r} -> {edges[-1]!r}: {e}") from None
         if typ == AGGRESSIVE:
             self.aggressive_ids.add(vid)
 

@@ -49,7 +49,13 @@ class EpisodeRunner:
         check_capacity(self.nm, cfg.vehicles, "vehicles")
         self.env_cfg = cfg.env_config()
         self.bridge = SumoBridge(self.scenario, self.env_cfg)
-        self.renderer = BEVRenderer(cfg.bev, self.nm)
+        from ..region import routes_reach
+        from ..traffic import demand_routes
+
+        tc = self.env_cfg.traffic   # the recorded ego drives background routes, so the map covers them
+        reach = routes_reach(self.nm, demand_routes(self.nm, self.scenario.spec.traffic.entries,
+                                                    self.scenario.spec.traffic.exits, tc.vclass), tc.vclass)
+        self.renderer = BEVRenderer(cfg.bev, self.nm, tc.vclass, reach)
         self.dt = self.env_cfg.sim.step_length
         self.hist_steps = int(round(cfg.bev.history_s / self.dt))
         self.ages = cfg.bev.history_ages(self.dt)
@@ -99,7 +105,7 @@ class EpisodeRunner:
         T, F, H = len(rec.ego), self.future_steps, self.hist_steps
         if T < H + F + 1:
             return
-        route_xy = self.nm.route_centreline(rec.route_edges)[0].points
+        route_xy = self.nm.route_centreline(rec.route_edges, vclass=self.env_cfg.traffic.vclass)[0].points
         L, W = NORMAL_DRIVER["length"], NORMAL_DRIVER["width"]  # the ego is a bg_normal vehicle here
         r = self.renderer
         fut = list(range(self.cfg.future_stride, F + 1, self.cfg.future_stride))

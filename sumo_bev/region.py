@@ -1,0 +1,56 @@
+"""The part of a network the static BEV map covers (world frame, metres).
+
+A small net is drawn whole. A net whose whole static map would exceed
+:data:`CROP_ABOVE_PIXELS` (a city extract of several km) is drawn only around where the ego
+can go: the bounding box of its route centre lines (every start to every goal) grown by
+:data:`REACH_MARGIN_M` plus the BEV window radius. Beyond that box the map is empty: no
+road is drawn and the ego counts as off-road there. The crop keeps the whole map's pixel
+grid, so what is drawn is the same pixels either way. One static map is at most
+``raster.MAX_STATIC_PIXELS`` pixels of 4 bytes (3 channels + the road mask).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+CROP_ABOVE_PIXELS = 16_000_000
+"""Static maps up to this many pixels (64 MB) cover the whole net; larger ones are cropped to the ego's reach."""
+REACH_MARGIN_M = 150.0
+"""Metres around the ego's routes (beyond the BEV radius) that a cropped static map still covers."""
+
+
+def ego_reach(nm, ego_spec, vclass: str) -> tuple[float, float, float, float] | None:
+    """(xmin, ymin, xmax, ymax) of the centre lines of every start -> goal route (None if none routes)."""
+    routes = [nm.shortest_route(s.edge, g.edge, vclass) for s in ego_spec.starts for g in ego_spec.goals]
+    return routes_reach(nm, [r for r in routes if r], vclass)
+
+
+def routes_reach(nm, routes: list[list[str]], vclass: str) -> tuple[float, float, float, float] | None:
+    """(xmin, ymin, xmax, ymax) of the centre lines of edge routes (None for no routes)."""
+    pts = [nm.route_centreline(edges, vclass=vclass)[0].points for edges in routes]
+    if not pts:
+        return None
+    p = np.concatenate(pts)
+    return float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()), float(p[:, 1].max())
+
+
+def static_window(bounds, mpp: float, margin_m: float, reach=None) -> tuple[float, float, int, int]:
+    """(x0, y1, width px, height px) of the static map: the net `bounds` grown by `margin_m`, cropped to
+    `reach` grown by margin_m + REACH_MARGIN_M when the whole map exceeds CROP_ABOVE_PIXELS.
+
+    x0: world x of the left edge, y1: world y of the top edge (north up), `mpp` metres per pixel;
+    a crop starts a whole number of pixels from the uncropped origin.
+    """
+    xmin, ymin, xmax, ymax = bounds
+    x0, y1 = xmin - margin_m, ymax + margin_m
+    w = int(math.ceil((xmax - xmin + 2 * margin_m) / mpp))
+    h = int(math.ceil((ymax - ymin + 2 * margin_m) / mpp))
+    if reach is None or w * h <= CROP_ABOVE_PIXELS:
+        return x0, y1, w, h
+    m = margin_m + REACH_MARGIN_M
+    c0 = max(0, int(math.floor((reach[0] - m - x0) / mpp)))
+    c1 = min(w, int(math.ceil((reach[2] + m - x0) / mpp)))
+    r0 = max(0, int(math.floor((y1 - (reach[3] + m)) / mpp)))
+    r1 = min(h, int(math.ceil((y1 - (reach[1] - m)) / mpp)))
+    return x0 + c0 * mpp, y1 - r0 * mpp, max(1, c1 - c0), max(1, r1 - r0)
