@@ -10,6 +10,8 @@ CLI::
     python -m sumo_bev.scenario list
     python -m sumo_bev.scenario build NAME|PATH
     python -m sumo_bev.scenario export NAME|PATH DIR [--vehicles N] [--aggressive P]
+    python -m sumo_bev.scenario new (--net X.net.xml | --osm X.osm) --out PATH.yaml [--junction ID]
+        [--through IN,OUT] [--tls keep|fixed] [--crop M] [--list]
 """
 from __future__ import annotations
 
@@ -45,6 +47,8 @@ class NetSpec:
     """
 
     net_file: str | None = None
+    osm: str | None = None
+    """An OpenStreetMap file, built with scenario_new.OSM_NETCONVERT_ARGS (+ netconvert_args)."""
     nodes: str | None = None
     edges: str | None = None
     connections: str | None = None
@@ -210,12 +214,14 @@ def _hash_key(parts: list[bytes]) -> str:
 def _sources(spec: ScenarioSpec, yaml_path: Path) -> dict[str, Path]:
     """The network source files a scenario names (net_file, or nodes/edges/connections/tls), checked to exist."""
     ns = spec.net
-    if ns.net_file is not None:
-        clash = [k for k in ("nodes", "edges", "connections") if getattr(ns, k) is not None]
+    for base in ("net_file", "osm"):
+        if getattr(ns, base) is None:
+            continue
+        clash = [k for k in ("net_file", "osm", "nodes", "edges", "connections") if k != base and getattr(ns, k) is not None]
         if clash:
-            raise ScenarioError(f"{yaml_path}: net.net_file and net.{clash[0]} exclude each other: give a built net "
-                                f"or plain XML sources")
-        files = {"net_file": _source(yaml_path, ns.net_file, "net_file"), "tls": _source(yaml_path, ns.tls, "tls")}
+            raise ScenarioError(f"{yaml_path}: net.{base} and net.{clash[0]} exclude each other: give one built net, "
+                                f"one OSM file or plain XML sources")
+        files = {base: _source(yaml_path, getattr(ns, base), base), "tls": _source(yaml_path, ns.tls, "tls")}
         return {k: f for k, f in files.items() if f is not None}
     if ns.nodes is None or ns.edges is None:
         raise ScenarioError(f"{yaml_path}: net needs either 'net_file' or both 'nodes' and 'edges'")
@@ -243,6 +249,10 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
         if len(files) == 1 and not spec.net.netconvert_args:
             return files["net_file"]
         args = ["--offset.disable-normalization", *spec.net.netconvert_args]   # keep the built net's options
+    elif "osm" in files:
+        from .scenario_new import OSM_NETCONVERT_ARGS
+
+        args = [*OSM_NETCONVERT_ARGS, *spec.net.netconvert_args]
     else:
         args = ["--offset.disable-normalization", "--no-turnarounds", *spec.net.netconvert_args]
     import sumo
@@ -254,7 +264,7 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
     out = out_dir / f"{spec.name}.net.xml"
     if _cached_net_ok(out_dir, out, key):
         return out
-    flags = {"net_file": "--sumo-net-file", "nodes": "--node-files", "edges": "--edge-files", "connections": "--connection-files", "tls": "--tllogic-files"}
+    flags = {"net_file": "--sumo-net-file", "osm": "--osm-files", "nodes": "--node-files", "edges": "--edge-files", "connections": "--connection-files", "tls": "--tllogic-files"}
     tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}-", dir=nets))
     try:
         cmd = [sumo_binary("netconvert")]
@@ -316,10 +326,15 @@ def error_lines(text: str) -> str:
     return "\n".join(out)
 
 
+def from_dict_spec(data: dict) -> ScenarioSpec:
+    """A ScenarioSpec from a mapping (ConfigError on a bad field)."""
+    return from_dict(ScenarioSpec, data)
+
+
 def load_spec(yaml_path: Path) -> ScenarioSpec:
     data = load_yaml(yaml_path)
     try:
-        return from_dict(ScenarioSpec, data)
+        return from_dict_spec(data)
     except ConfigError as e:
         raise ScenarioError(f"{yaml_path}: {e}") from None
     except TypeError as e:  # missing required fields
@@ -493,6 +508,18 @@ def main(argv=None) -> int:
     e.add_argument("--aggressive", type=float, default=0.2)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--duration", type=float, default=600.0, help="seconds of sample demand")
+    n = sub.add_parser("new", help="write a scenario YAML for a junction of a SUMO net or OSM file "
+                                   "(sumo_bev.scenario_new)")
+    src = n.add_mutually_exclusive_group(required=True)
+    src.add_argument("--net", help="a built SUMO net (.net.xml)")
+    src.add_argument("--osm", help="an OpenStreetMap file (.osm), built with netconvert")
+    n.add_argument("--out", help="scenario YAML to write (needed unless --list)")
+    n.add_argument("--junction", help="junction id (default: the signalised junction with most approaches)")
+    n.add_argument("--through", metavar="IN,OUT", help="the ego's approach edge and leaving edge")
+    n.add_argument("--tls", choices=["keep", "fixed"], default="keep",
+                   help="keep the net's signal programs, or rebuild fixed-time ones")
+    n.add_argument("--crop", type=float, metavar="M", help="keep only edges within M metres of the junction (--net)")
+    n.add_argument("--list", action="store_true", help="list the junctions and their approaches, write nothing")
     a = ap.parse_args(argv)
     try:
         if a.cmd == "list":
@@ -502,10 +529,17 @@ def main(argv=None) -> int:
         elif a.cmd == "build":
             sc = load(a.scenario)
             print(sc.net_file)
+        elif a.cmd == "new":
+            from .scenario_new import new
+
+            if a.out is None and not a.list:
+                raise ScenarioError("scenario new: --out PATH.yaml is needed (or --list)")
+            print(new(a.out or "list.yaml", net=a.net, osm=a.osm, junction=a.junction, through=a.through,
+                      tls=a.tls, crop_m=a.crop, list_only=a.list))
         elif a.cmd == "export":
             cfg = export(a.scenario, a.dir, a.vehicles, a.aggressive, a.seed, a.duration)
             print(f"wrote {cfg}\nopen it with: sumo-gui -c {cfg}")
-    except (ScenarioError, ConfigError, OSError) as err:
+    except (ScenarioError, ConfigError, OSError) as err:   # (scenario_new.NewScenarioError is one)
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0
