@@ -545,5 +545,7 @@ def main(argv=None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":   # through the package module, so errors raised elsewhere are this module's classes
+    from sumo_bev.scenario import main as _main
+
+    sys.exit(_main())

@@ -92,12 +92,16 @@ def approaches(nm, node_id: str, vclass: str = DEFAULT_VCLASS) -> list[Approach]
 
 
 def junctions(nm, vclass: str = DEFAULT_VCLASS) -> list[tuple[str, str, list[Approach]]]:
-    """(junction id, type, approaches) of every junction with 2+ approaches for `vclass`; signalised ones first,
-    then by number of approaches (most first), then id."""
+    """(junction id, type, approaches) of every junction where roads to 3+ other junctions meet for `vclass` and
+    some approach leads through; signalised ones first, then by number of approaches (most first), then id."""
     rows = []
     for n in nm.sumolib_net.getNodes():
+        arms = {e.getFromNode().getID() for e in n.getIncoming() if e.getFunction() == "" and e.allows(vclass)}
+        arms |= {e.getToNode().getID() for e in n.getOutgoing() if e.getFunction() == "" and e.allows(vclass)}
+        if len(arms - {n.getID()}) < 3:
+            continue
         aps = approaches(nm, n.getID(), vclass)
-        if len(aps) >= 2:
+        if aps:
             rows.append((n.getID(), n.getType(), aps))
     return sorted(rows, key=lambda r: (r[1] not in SIGNAL_TYPES, -len(r[2]), r[0]))
 
@@ -179,18 +183,16 @@ def episode_length(route_m: float, cycle: float) -> float:
 
 
 def no_car_reason(nm, vclass: str) -> str:
-    """Why no junction of the net has two approaches for `vclass`: what its lanes admit instead."""
-    counts: dict[str, int] = {}
+    """Why no junction of the net serves `vclass`: how many lanes admit it and what the other lanes admit."""
+    counts: dict[frozenset, int] = {}
     for ln in nm.lanes.values():
         if not ln.internal:
-            key = ", ".join(sorted(ln.allowed)) or "no class"
-            counts[key] = counts.get(key, 0) + 1
-    car = sum(n for k, n in counts.items() if vclass in k.split(", "))
-    top = sorted(counts.items(), key=lambda kv: -kv[1])[:3]
-    seen = "; ".join(f"{n} lane(s) admit only {k}" if len(k.split(", ")) <= 3 else f"{n} lane(s) admit {len(k.split(', '))} classes"
-                     for k, n in top)
-    return (f"{car} normal lane(s) admit {vclass} vehicles and no junction joins two roads a {vclass} may drive"
-            + (f" ({seen})" if seen else ""))
+            counts[ln.allowed] = counts.get(ln.allowed, 0) + 1
+    car = sum(n for k, n in counts.items() if vclass in k)
+    other = sorted(((k, n) for k, n in counts.items() if vclass not in k), key=lambda kv: -kv[1])[:3]
+    seen = "; ".join(f"{n} lane(s) admit only {', '.join(sorted(k)) or 'no class'}" for k, n in other)
+    return (f"{car} of its {sum(counts.values())} lanes admit {vclass} vehicles and no junction joins three or more "
+            f"roads a {vclass} may drive" + (f" (of the others, {seen})" if seen else ""))
 
 
 def pick_junction(nm, junction: str | None, vclass: str, net_label: str) -> str:
