@@ -19,6 +19,7 @@ import argparse
 import hashlib
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -275,6 +276,8 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
         if r.returncode != 0 or not (tmp / out.name).is_file():
             msg = error_lines(r.stderr + r.stdout) or r.stderr.strip()
             raise ScenarioError(f"{yaml_path}: netconvert failed on the net sources:\n{msg}")
+        if "net_file" in files and "tls" in files:
+            _only_given_programs(tmp / out.name, files["tls"])
         (tmp / STAMP).write_text(f"{key} {_file_sha(tmp / out.name)}\n")
         if out_dir.exists():  # a damaged or stale entry: move it aside, then publish
             trash = Path(tempfile.mkdtemp(prefix=f".old-{spec.name}-", dir=nets))
@@ -294,6 +297,19 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return out
+
+
+_TL_LOGIC = re.compile(r'[ \t]*<tlLogic\b[^>]*?\bid="([^"]*)"[^>]*?\bprogramID="([^"]*)".*?</tlLogic>[ \t]*\n?', re.S)
+
+
+def _only_given_programs(net: Path, tls: Path) -> None:
+    """Drop from a rebuilt net the signal programs of the signals that `tls` defines, other than those it
+    defines (SUMO runs a signal's last program, so the net's own extra programs would win otherwise)."""
+    given = {(m.group(1), m.group(2)) for m in _TL_LOGIC.finditer(tls.read_text())}
+    ids = {i for i, _ in given}
+    text = net.read_text()
+    net.write_text(_TL_LOGIC.sub(lambda m: m.group(0) if m.group(1) not in ids or (m.group(1), m.group(2)) in given
+                                 else "", text))
 
 
 STAMP = "net.sha1"
