@@ -64,6 +64,7 @@ nav:
       - Actions and decision interval: actions.md
       - Reward: reward.md
       - Scenarios: scenarios.md
+      - Bring your own map: own-map.md
   - The pipeline:
       - Dataset: dataset.md
       - Multi-head VAE: vae.md

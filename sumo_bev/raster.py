@@ -111,7 +111,8 @@ class BEVRenderer:
         # signal links: path through the junction and stop line, flattened for one transform per frame
         stop_of_lane = {ln: i for i, ln in enumerate(nm.stop_lanes)}
         pieces, self._tl_path_sl, self._tl_stop_sl, n = [], [], [], 0
-        for link in nm.tls_links:
+        links = [ln for ln in nm.tls_links if nm.lanes[ln.from_lane].allows(vclass)]   # signals for the ego's class
+        for link in links:
             k = stop_of_lane[link.from_lane]
             for part, slices in ((link.path, self._tl_path_sl), (np.stack([nm.stop_a[k], nm.stop_b[k]]), self._tl_stop_sl)):
                 pieces.append(part)
@@ -120,7 +121,7 @@ class BEVRenderer:
         self._tl_pts = np.concatenate(pieces) if pieces else np.zeros((0, 2))
         self._tl_cache: dict = {}
         self._tl_index = {tls: [] for tls in nm.tls_ids}
-        for k, link in enumerate(nm.tls_links):
+        for k, link in enumerate(links):
             self._tl_index[link.tls].append((k, link.index))
         self.tl_thickness = max(1, int(round(SIGNAL_THICKNESS_M / self.mpp)))
         self.route_thickness_m = ROUTE_THICKNESS_M

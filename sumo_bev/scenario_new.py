@@ -45,6 +45,8 @@ WARMUP_S = 40.0
 """Seconds of background traffic before the ego enters."""
 EDGE_END_M = 5.0
 """Spots stay this many metres inside their edge."""
+LONG_PHASE_S = 300.0
+"""A signal phase at least this long (s) gets a note suggesting --tls fixed."""
 SIGNAL_TYPES = ("traffic_light", "traffic_light_right_on_red", "traffic_light_unregulated")
 OSM_NETCONVERT_ARGS = ["--geometry.remove", "--ramps.guess", "--junctions.join", "--tls.guess-signals",
                        "--tls.discard-simple", "--tls.join", "--roundabouts.guess", "--remove-edges.isolated",
@@ -164,16 +166,17 @@ def _far_edge(nm, chain: list[str], dist_m: float) -> str:
     return chain[-1]
 
 
-def cycle_s(net_file: Path, tls_ids: list[str]) -> float:
-    """Longest signal cycle (s) among `tls_ids` in the net's programmes (0 without signals)."""
+def cycle_s(net_file: Path, tls_ids: list[str]) -> tuple[float, float]:
+    """(longest signal cycle, longest single phase), seconds, among `tls_ids` in the net's programmes (0, 0 without)."""
     import sumolib
 
     net = sumolib.net.readNet(str(net_file), withPrograms=True)
-    best = 0.0
+    cycle = phase = 0.0
     for t in tls_ids:
         for prog in net.getTLS(t).getPrograms().values():
-            best = max(best, sum(float(p.duration) for p in prog.getPhases()))
-    return best
+            durations = [float(p.duration) for p in prog.getPhases()]
+            cycle, phase = max(cycle, sum(durations)), max([phase, *durations])
+    return cycle, phase
 
 
 def episode_length(route_m: float, cycle: float) -> float:
@@ -213,8 +216,9 @@ def pick_junction(nm, junction: str | None, vclass: str, net_label: str) -> str:
 
 
 def make_spec(nm, name: str, net: dict, junction: str | None = None, through: tuple[str, str] | None = None,
-              vclass: str = DEFAULT_VCLASS, net_label: str = "") -> dict:
-    """The scenario as a YAML-ready dict (see the module docstring); NewScenarioError says why none can be made."""
+              vclass: str = DEFAULT_VCLASS, net_label: str = "") -> tuple[dict, float]:
+    """(the scenario as a YAML-ready dict (see the module docstring), the longest phase (s) of its signals);
+    NewScenarioError says why none can be made."""
     junction = pick_junction(nm, junction, vclass, net_label)
     aps = approaches(nm, junction, vclass)
     if len(aps) < 2:
@@ -256,7 +260,8 @@ def make_spec(nm, name: str, net: dict, junction: str | None = None, through: tu
     exits = sorted({_far_edge(nm, _chain(nm, o, EXIT_BEYOND_M, False, vclass), EXIT_BEYOND_M) for o in outs})
     route_m = max(nm.route_centreline(r, vclass=vclass)[0].length for _, r, _ in goals)
     tls_ids = sorted({ln.tls for ln in nm.tls_links if nm.lanes[ln.from_lane].edge in by_edge})
-    length = episode_length(route_m, cycle_s(nm.net_file, tls_ids) if tls_ids else 0.0)
+    cycle, phase = cycle_s(nm.net_file, tls_ids) if tls_ids else (0.0, 0.0)
+    length = episode_length(route_m, cycle)
     return {
         "name": name,
         "description": f"junction {junction} of {net_label} ({len(aps)} approaches, "
@@ -266,7 +271,7 @@ def make_spec(nm, name: str, net: dict, junction: str | None = None, through: tu
         "ego": {"starts": [start], "goals": [s for s, _, _ in goals]},
         "traffic": {"entries": entries, "exits": exits},
         "episode": {"length_s": length, "warmup_s": WARMUP_S},
-    }
+    }, phase
 
 
 def crop_args(nm, junction: str, radius_m: float) -> list[str]:
@@ -339,10 +344,12 @@ def new(out: Path, net: str | None = None, osm: str | None = None, junction: str
         if len(parts) != 2 or not all(parts):
             raise NewScenarioError(f"--through: expected IN,OUT (two edge ids), got {through!r}")
         pair = (parts[0], parts[1])
-    spec = make_spec(nm, name, netspec, junction, pair, vclass, label)
+    spec, phase = make_spec(nm, name, netspec, junction, pair, vclass, label)
     import yaml
 
     header = (f"# written by: python -m sumo_bev.scenario new {'--net' if net else '--osm'} {src.name}"
               f"{' --tls fixed' if tls == 'fixed' else ''}; paths are relative to this file\n")
     write_text(out, header + yaml.safe_dump(spec, sort_keys=False, width=1000))
-    return f"wrote {out}"
+    note = (f"\nnote: a signal of this junction holds one phase for {phase:.0f} s, so episodes may never see it "
+            f"change: consider --tls fixed" if tls == "keep" and phase >= LONG_PHASE_S else "")
+    return f"wrote {out}" + note
