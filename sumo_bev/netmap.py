@@ -18,6 +18,9 @@ import numpy as np
 
 from .geometry import Polyline, offset_polyline
 
+SHORT_EDGE_M = 100.0
+"""A route's lane change on an edge shorter than this (m, e.g. the last stretch before a city junction)
+is moved to the edge before, where a connection allows (the change then happens there)."""
 DEFAULT_VCLASS = "passenger"
 """SUMO vehicle class of the ego and the background traffic unless configured otherwise."""
 
@@ -255,6 +258,15 @@ class NetMap:
                 pick = min(options, key=lambda c: c.getFromLane().getIndex())
             conns.append(pick)
             arrive = pick.getToLane().getIndex()
+        for i in range(len(conns) - 1, 0, -1):   # a lane change due on a short edge moves to the edge before
+            need = conns[i].getFromLane().getIndex()
+            if conns[i - 1].getToLane().getIndex() == need or self.edge_length(edges[i]) >= SHORT_EDGE_M:
+                continue
+            options = [c for c in self._net.getEdge(edges[i - 1]).getAllowedOutgoing(vclass).get(self._net.getEdge(edges[i]), [])
+                       if c.getToLane().getIndex() == need]
+            if options:
+                was = conns[i - 1].getFromLane().getIndex()
+                conns[i - 1] = min(options, key=lambda c: (abs(c.getFromLane().getIndex() - was), c.getFromLane().getIndex()))
         pts: list[np.ndarray] = []
         lanes_used = []
         for i, edge_id in enumerate(edges):
