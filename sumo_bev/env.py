@@ -33,7 +33,8 @@ from .events import EventDetector, leader_gap
 from .geometry import Boxes, front_from_centre, wrap_angle
 from .netmap import DEFAULT_VCLASS, NetMap
 from .raster import BEVRenderer
-from .scenario import Scenario, load
+from .region import ego_reach
+from .scenario import Scenario, check_classes, load
 from .traffic import check_capacity, start_traffic
 
 
@@ -77,9 +78,6 @@ class SumoBEVEnv(gym.Env):
         self.actions = action_table(c.ego, c.control)
         self.action_space = gym.spaces.Discrete(len(self.actions))
         self.observation_space = gym.spaces.Box(0, 255, (len(CHANNELS), c.bev.height, c.bev.width), np.uint8)
-        from .region import ego_reach
-        from .scenario import check_classes
-
         if (c.ego.vclass, c.traffic.vclass) != (DEFAULT_VCLASS, DEFAULT_VCLASS):   # load() checked the default
             check_classes(self.scenario, self.nm, c.ego.vclass, c.traffic.vclass)
         self._reach = ego_reach(self.nm, self.scenario.spec.ego, c.ego.vclass)

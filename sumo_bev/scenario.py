@@ -1,7 +1,8 @@
 """Scenarios: a YAML file naming a SUMO network (plain XML sources or a built .net.xml),
 ego start/goal sets, background spawn/exit edges and episode timing.
 
-Paths inside a scenario YAML are relative to the YAML file. Built networks are cached
+Paths inside a scenario YAML are relative to the YAML file (or start with ``${SUMO_HOME}``, the
+installed SUMO package). Built networks are cached
 under ``$SUMO_BEV_CACHE`` (default ``~/.cache/sumo-bev``), keyed by a hash of the sources,
 netconvert options and SUMO version, and written atomically.
 
@@ -196,9 +197,15 @@ def resolve(name_or_path) -> Path:
     raise ScenarioError(f"unknown scenario {s!r}: known scenarios are {', '.join(names)}, or give a path to a scenario YAML")
 
 
+SUMO_HOME_VAR = "${SUMO_HOME}"
+"""A source path may start with this: the installed SUMO package's folder (its example nets, ``tools/game/...``)."""
+
+
 def _source(yaml_path: Path, rel: str | None, what: str) -> Path | None:
     if rel is None:
         return None
+    if rel.startswith(SUMO_HOME_VAR):
+        rel = sumo_home() + rel[len(SUMO_HOME_VAR):]
     p = (yaml_path.parent / rel).resolve()
     if not p.is_file():
         raise ScenarioError(f"{yaml_path}: net.{what} file not found: {p}")

@@ -3,7 +3,8 @@
 From a built net (``--net X.net.xml``) or an OpenStreetMap file (``--osm X.osm``, built with
 :data:`OSM_NETCONVERT_ARGS`) and a junction (``--junction ID``; default the signalised junction
 with the most approaches a car may use) it writes a scenario YAML (``--out PATH``) that names
-the sources relative to the YAML (nothing is copied):
+the sources relative to the YAML, or to ``${SUMO_HOME}`` for files of the SUMO package (nothing
+is copied):
 
 - ego: one start ~:data:`START_BEFORE_M` before the stop line of one approach, and one goal
   ~:data:`GOAL_BEYOND_M` past the junction per turn direction (straight, left, right) of that
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .netmap import DEFAULT_VCLASS
-from .scenario import ScenarioError
+from .scenario import SUMO_HOME_VAR, ScenarioError, sumo_home
 
 START_BEFORE_M = 150.0
 """Ego start: metres before the stop line (less where the approach is shorter)."""
@@ -265,7 +266,8 @@ def make_spec(nm, name: str, net: dict, junction: str | None = None, through: tu
     return {
         "name": name,
         "description": f"junction {junction} of {net_label} ({len(aps)} approaches, "
-                       f"{'signals ' + ', '.join(tls_ids) if tls_ids else 'no signals'}); ego from {ego_in} "
+                       f"{'no signals' if not tls_ids else 'signalised' if tls_ids == [junction] else 'signals ' + ', '.join(tls_ids)}"
+                       f"); ego from {ego_in} "
                        f"({', '.join(t for _, _, t in goals)})",
         "net": net,
         "ego": {"starts": [start], "goals": [s for s, _, _ in goals]},
@@ -310,7 +312,9 @@ def new(out: Path, net: str | None = None, osm: str | None = None, junction: str
     out = Path(out).resolve()
     if out.suffix not in (".yaml", ".yml"):
         raise NewScenarioError(f"--out: {out} must end in .yaml")
-    rel = os.path.relpath(src, out.parent)
+    home = Path(sumo_home()).resolve()
+    rel = (SUMO_HOME_VAR + "/" + src.relative_to(home).as_posix() if src.is_relative_to(home)
+           else os.path.relpath(src, out.parent))
     netspec: dict = {"net_file": rel} if net else {"osm": rel}
     args = list(TLS_FIXED_ARGS) if tls == "fixed" else []
     name = out.stem
@@ -347,8 +351,10 @@ def new(out: Path, net: str | None = None, osm: str | None = None, junction: str
     spec, phase = make_spec(nm, name, netspec, junction, pair, vclass, label)
     import yaml
 
-    header = (f"# written by: python -m sumo_bev.scenario new {'--net' if net else '--osm'} {src.name}"
-              f"{' --tls fixed' if tls == 'fixed' else ''}; paths are relative to this file\n")
+    opts = [("--junction", junction), ("--through", through), ("--tls", "fixed" if tls == "fixed" else None),
+            ("--crop", f"{crop_m:g}" if crop_m is not None else None)]
+    header = (f"# written by: python -m sumo_bev.scenario new {'--net' if net else '--osm'} {rel}"
+              + "".join(f" {k} {v}" for k, v in opts if v is not None) + f" --out {out.name}\n")
     write_text(out, header + yaml.safe_dump(spec, sort_keys=False, width=1000))
     note = (f"\nnote: a signal of this junction holds one phase for {phase:.0f} s, so episodes may never see it "
             f"change: consider --tls fixed" if tls == "keep" and phase >= LONG_PHASE_S else "")

@@ -83,7 +83,7 @@ def test_new_on_braunschweig_writes_a_scenario_the_rule_driver_finishes(bs_yaml)
     spec = yaml.safe_load(text)
     assert "'23204862'" in text, "numeric OSM edge ids are quoted"
     assert spec["net"]["netconvert_args"][0] == "--tls.rebuild"
-    assert not Path(spec["net"]["net_file"]).is_absolute()
+    assert spec["net"]["net_file"] == "${SUMO_HOME}/tools/game/bs3d/bs.net.xml"
     assert len(spec["ego"]["goals"]) == 3 and len(spec["traffic"]["entries"]) == 4
     assert _episodes(bs_yaml, "rule", 10, 5) == 5
 
