@@ -2,7 +2,7 @@
 
 A small net is drawn whole. A net whose whole static map would exceed
 :data:`CROP_ABOVE_PIXELS` (a city extract of several km) is drawn only around where the ego
-can go: the bounding box of its route centre lines (every start to every goal) grown by
+can go: the bounding box of its route centre lines (from every start spot to every goal spot) grown by
 :data:`REACH_MARGIN_M` plus the BEV window radius. Beyond that box the map is empty: no
 road is drawn and the ego counts as off-road there. The crop keeps the whole map's pixel
 grid, so what is drawn is the same pixels either way. One static map is at most
@@ -20,15 +20,40 @@ REACH_MARGIN_M = 150.0
 """Metres around the ego's routes (beyond the BEV radius) that a cropped static map still covers."""
 
 
+def ego_span(nm, start, goal, vclass: str):
+    """(route centre line, s of the start spot, s of the goal spot) of a start -> goal pair (s: metres along the
+    line); None if the pair does not route for `vclass`."""
+    edges = nm.shortest_route(start.edge, goal.edge, vclass)
+    if not edges:
+        return None
+    line, lanes = nm.route_centreline(edges, vclass=vclass)
+    s0 = line.project(nm.edge_point(lanes[0], start.pos)[0])[1]
+    s1 = line.project(nm.edge_point(lanes[-1], goal.pos)[0])[1]
+    return line, s0, s1
+
+
 def ego_reach(nm, ego_spec, vclass: str) -> tuple[float, float, float, float] | None:
-    """(xmin, ymin, xmax, ymax) of the centre lines of every start -> goal route (None if none routes)."""
-    routes = [nm.shortest_route(s.edge, g.edge, vclass) for s in ego_spec.starts for g in ego_spec.goals]
-    return routes_reach(nm, [r for r in routes if r], vclass)
+    """(xmin, ymin, xmax, ymax) of the route centre lines from every start spot to every goal spot (metres, jitter
+    included); None if no pair routes."""
+    pts = []
+    for st in ego_spec.starts:
+        for g in ego_spec.goals:
+            span = ego_span(nm, st, g, vclass)
+            if span is None:
+                continue
+            line, s0, s1 = span
+            lo, hi = s0 - st.jitter, s1 + g.jitter
+            inner = line.points[(line.cum > lo) & (line.cum < hi)]
+            pts.append(np.vstack([line.point_at(max(lo, 0.0))[0][None], inner, line.point_at(min(hi, line.length))[0][None]]))
+    return _box(pts)
 
 
 def routes_reach(nm, routes: list[list[str]], vclass: str) -> tuple[float, float, float, float] | None:
-    """(xmin, ymin, xmax, ymax) of the centre lines of edge routes (None for no routes)."""
-    pts = [nm.route_centreline(edges, vclass=vclass)[0].points for edges in routes]
+    """(xmin, ymin, xmax, ymax) of the whole centre lines of edge routes (None for no routes)."""
+    return _box([nm.route_centreline(edges, vclass=vclass)[0].points for edges in routes])
+
+
+def _box(pts: list[np.ndarray]):
     if not pts:
         return None
     p = np.concatenate(pts)

@@ -28,7 +28,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .netmap import DEFAULT_VCLASS
-from .scenario import SUMO_HOME_VAR, ScenarioError, sumo_home
+from .config import from_dict
+from .region import ego_span
+from .scenario import SUMO_HOME_VAR, ScenarioError, Spot, sumo_home
 
 START_BEFORE_M = 150.0
 """Ego start: metres before the stop line (less where the approach is shorter)."""
@@ -259,7 +261,8 @@ def make_spec(nm, name: str, net: dict, junction: str | None = None, through: tu
     outs = sorted({o for a in aps for o in a.outs})
     entries = sorted({_far_edge(nm, _chain(nm, a.edge, ENTRY_BEFORE_M, True, vclass), ENTRY_BEFORE_M) for a in aps})
     exits = sorted({_far_edge(nm, _chain(nm, o, EXIT_BEYOND_M, False, vclass), EXIT_BEYOND_M) for o in outs})
-    route_m = max(nm.route_centreline(r, vclass=vclass)[0].length for _, r, _ in goals)
+    st = from_dict(Spot, start)
+    route_m = max(span[2] - span[1] for span in (ego_span(nm, st, from_dict(Spot, g), vclass) for g, _, _ in goals))
     tls_ids = sorted({ln.tls for ln in nm.tls_links if nm.lanes[ln.from_lane].edge in by_edge})
     cycle, phase = cycle_s(nm.net_file, tls_ids) if tls_ids else (0.0, 0.0)
     length = episode_length(route_m, cycle)

@@ -34,5 +34,5 @@ traffic:
   - 40191607#1
   - 461514282#0
 episode:
-  length_s: 300.0
+  length_s: 190.0
   warmup_s: 40.0

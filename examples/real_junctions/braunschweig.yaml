@@ -34,5 +34,5 @@ traffic:
   - 29136063#3
   - 30425847#1
 episode:
-  length_s: 210.0
+  length_s: 190.0
   warmup_s: 40.0
