@@ -233,3 +233,22 @@ def test_city_extract_static_map_is_cropped_to_the_ego_reach(drt_yaml, px):
     finally:
         env.close()
     assert _episodes(drt_yaml, "rule", 10, 1, bev={"height": px, "width": px}) == 1
+
+
+# ---- the pipeline on a real junction ------------------------------------------------------------
+
+@pytest.mark.timeout(240)
+def test_dataset_builds_on_real_junctions_and_the_vae_trains_on_it(bs_yaml, drt_crop_yaml, tmp_path):
+    from sumo_bev.dataset import DatasetConfig, build
+    from training.vae.config import make_config
+    from training.vae.train import train
+
+    cfg = DatasetConfig(scenarios=[str(bs_yaml), str(drt_crop_yaml)], episodes_per_shard=1, vehicles=10,
+                        episode_s=8.0, warmup_s=5.0, frame_every=4, frames=1)
+    man = build(tmp_path / "ds", cfg, workers=1, progress=False, max_shards=2)
+    assert len(man["shards"]) == 2 and man["frames"] > 0
+    summary = train(make_config("cpu", data=str(tmp_path / "ds"), channels=4, latent_dim=4, batch_size=4,
+                                val_fraction=0.5, device="cpu", progress=False, sample_frames=1, val_max_frames=8,
+                                log_every=1, amp="fp32", channels_last="off", threads=1, max_steps=2),
+                    tmp_path / "vae")
+    assert summary["steps"] == 2 and (tmp_path / "vae" / "vae.pt").is_file()
