@@ -303,7 +303,7 @@ def new(out: Path, net: str | None = None, osm: str | None = None, junction: str
     """Write the scenario YAML to `out` (or, list_only, return the junction list); returns what to print."""
     from .atomic import write_text
     from .netmap import NetMap
-    from .scenario import build_net, from_dict_spec
+    from .scenario import Scenario, _check_against_net, build_net, from_dict_spec
 
     if (net is None) == (osm is None):
         raise NewScenarioError("give exactly one of --net X.net.xml or --osm X.osm")
@@ -358,7 +358,10 @@ def new(out: Path, net: str | None = None, osm: str | None = None, junction: str
             ("--crop", f"{crop_m:g}" if crop_m is not None else None)]
     header = (f"# written by: python -m sumo_bev.scenario new {'--net' if net else '--osm'} {rel}"
               + "".join(f" {k} {v}" for k, v in opts if v is not None) + f" --out {out.name}\n")
-    write_text(out, header + yaml.safe_dump(spec, sort_keys=False, width=1000))
+    text = header + yaml.safe_dump(spec, sort_keys=False, width=1000)
+    check = Scenario(from_dict_spec(yaml.safe_load(text)), out, nm.net_file)
+    _check_against_net(check)   # what load() will check, before anything is written
+    write_text(out, text)
     note = (f"\nnote: a signal of this junction holds one phase for {phase:.0f} s, so episodes may never see it "
             f"change: consider --tls fixed" if tls == "keep" and phase >= LONG_PHASE_S else "")
     return f"wrote {out}" + note
