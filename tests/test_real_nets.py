@@ -252,3 +252,19 @@ def test_dataset_builds_on_real_junctions_and_the_vae_trains_on_it(bs_yaml, drt_
                                 log_every=1, amp="fp32", channels_last="off", threads=1, max_steps=2),
                     tmp_path / "vae")
     assert summary["steps"] == 2 and (tmp_path / "vae" / "vae.pt").is_file()
+
+
+@pytest.mark.timeout(120)
+def test_osm_file_to_first_episode(tmp_path):
+    """A hand-written OSM crossing (tests/data/cross.osm: a signal node, four roads, a footway) through netconvert's
+    OSM import: the footway is dropped, the signal kept, and the rule driver finishes the scenario."""
+    osm = tmp_path / "cross.osm"
+    osm.write_text((Path(__file__).parent / "data" / "cross.osm").read_text())
+    y = _new(tmp_path / "cross.yaml", "--osm", str(osm))
+    spec = yaml.safe_load(y.read_text())
+    assert spec["net"] == {"osm": "cross.osm"} and "signalised" in spec["description"]
+    sc = scenario.load(y)
+    nm = NetMap.load(sc.net_file)
+    assert nm.tls_ids == ["1"] and not any("pedestrian" in ln.allowed and not ln.allows("passenger")
+                                           for ln in nm.lanes.values() if not ln.internal)
+    assert _episodes(y, "rule", 10, 2) == 2
