@@ -14,8 +14,9 @@ import math
 
 import numpy as np
 
-CROP_ABOVE_PIXELS = 16_000_000
-"""Static maps up to this many pixels (64 MB) cover the whole net; larger ones are cropped to the ego's reach."""
+CROP_ABOVE_PIXELS = 60_000_000
+"""Static maps up to this many pixels (raster.MAX_STATIC_PIXELS: every net that fitted before is drawn whole,
+as before) cover the whole net; larger ones are cropped to the ego's reach."""
 REACH_MARGIN_M = 150.0
 """Metres around the ego's routes (beyond the BEV radius) that a cropped static map still covers."""
 
