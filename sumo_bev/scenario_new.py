@@ -34,6 +34,8 @@ from .scenario import SUMO_HOME_VAR, ScenarioError, Spot, sumo_home
 
 START_BEFORE_M = 150.0
 """Ego start: metres before the stop line (less where the approach is shorter)."""
+START_JITTER_M = 5.0
+"""Ego start: drawn uniformly within ± this many metres (less near an edge end)."""
 GOAL_BEYOND_M = 100.0
 """Ego goal: metres past the junction along the leaving road (less where it is shorter)."""
 ENTRY_BEFORE_M = 250.0
@@ -141,8 +143,8 @@ def _spot_before(nm, chain: list[str], dist_m: float) -> dict:
         length = nm.edge_length(e)
         if acc + length >= dist_m or e == chain[-1]:
             pos = min(max(length - (dist_m - acc), EDGE_END_M), max(length - EDGE_END_M, 0.0))
-            jitter = min(5.0, pos, max(length - pos, 0.0)) if length > 2 * EDGE_END_M else 0.0
-            return {"edge": e, "pos": round(pos, 1), "jitter": round(min(jitter, 5.0), 1)}
+            jitter = min(START_JITTER_M, pos, max(length - pos, 0.0)) if length > 2 * EDGE_END_M else 0.0
+            return {"edge": e, "pos": round(pos, 1), "jitter": round(jitter, 1)}
         acc += length
     raise AssertionError("unreachable")
 
