@@ -1,7 +1,8 @@
 """Scenarios: a YAML file naming a SUMO network (plain XML sources or a built .net.xml),
 ego start/goal sets, background spawn/exit edges and episode timing.
 
-Paths inside a scenario YAML are relative to the YAML file. Built networks are cached
+Paths inside a scenario YAML are relative to the YAML file (or start with ``${SUMO_HOME}``, the
+installed SUMO package). Built networks are cached
 under ``$SUMO_BEV_CACHE`` (default ``~/.cache/sumo-bev``), keyed by a hash of the sources,
 netconvert options and SUMO version, and written atomically.
 
@@ -10,6 +11,8 @@ CLI::
     python -m sumo_bev.scenario list
     python -m sumo_bev.scenario build NAME|PATH
     python -m sumo_bev.scenario export NAME|PATH DIR [--vehicles N] [--aggressive P]
+    python -m sumo_bev.scenario new (--net X.net.xml | --osm X.osm) --out PATH.yaml [--junction ID]
+        [--through IN,OUT] [--tls keep|fixed] [--crop M] [--list]
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ import argparse
 import hashlib
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -38,9 +42,15 @@ class ScenarioError(ValueError):
 
 @dataclass
 class NetSpec:
-    """Network sources. Either `net_file` (an already built SUMO net) or plain XML sources."""
+    """Network sources. Either `net_file` (an already built SUMO net) or plain XML sources.
+
+    With `net_file`, a `tls` file or `netconvert_args` rebuild the net through netconvert
+    (``--sumo-net-file``; cached like a plain build): `tls` then replaces the net's signal programs.
+    """
 
     net_file: str | None = None
+    osm: str | None = None
+    """An OpenStreetMap file, built with scenario_new.OSM_NETCONVERT_ARGS (+ netconvert_args)."""
     nodes: str | None = None
     edges: str | None = None
     connections: str | None = None
@@ -49,13 +59,20 @@ class NetSpec:
     netconvert_args: list[str] = field(default_factory=list)
 
 
+EdgeId = str | int
+"""An edge id in a scenario YAML: OSM-derived ids such as 23204862 may be written unquoted (read as text)."""
+
+
 @dataclass
 class Spot:
     """A position on an edge: `pos` metres from the edge start, drawn uniformly in ±`jitter`."""
 
-    edge: str
+    edge: EdgeId
     pos: float
     jitter: float = 0.0
+
+    def __post_init__(self):
+        self.edge = str(self.edge)
 
     def validate(self, where=""):
         need(math.isfinite(self.pos) and self.pos >= 0, where, "pos", f"must be a finite number of metres >= 0, got {self.pos}")
@@ -73,8 +90,11 @@ class EgoSpec:
 class SpawnSpec:
     """Background vehicles enter on `entries` and leave on `exits` (routes between every routable pair)."""
 
-    entries: list[str]
-    exits: list[str]
+    entries: list[EdgeId]
+    exits: list[EdgeId]
+
+    def __post_init__(self):
+        self.entries, self.exits = [str(e) for e in self.entries], [str(e) for e in self.exits]
 
 
 @dataclass
@@ -177,9 +197,15 @@ def resolve(name_or_path) -> Path:
     raise ScenarioError(f"unknown scenario {s!r}: known scenarios are {', '.join(names)}, or give a path to a scenario YAML")
 
 
+SUMO_HOME_VAR = "${SUMO_HOME}"
+"""A source path may start with this: the installed SUMO package's folder (its example nets, ``tools/game/...``)."""
+
+
 def _source(yaml_path: Path, rel: str | None, what: str) -> Path | None:
     if rel is None:
         return None
+    if rel.startswith(SUMO_HOME_VAR):
+        rel = sumo_home() + rel[len(SUMO_HOME_VAR):]
     p = (yaml_path.parent / rel).resolve()
     if not p.is_file():
         raise ScenarioError(f"{yaml_path}: net.{what} file not found: {p}")
@@ -196,8 +222,15 @@ def _hash_key(parts: list[bytes]) -> str:
 def _sources(spec: ScenarioSpec, yaml_path: Path) -> dict[str, Path]:
     """The network source files a scenario names (net_file, or nodes/edges/connections/tls), checked to exist."""
     ns = spec.net
-    if ns.net_file is not None:
-        return {"net_file": _source(yaml_path, ns.net_file, "net_file")}
+    for base in ("net_file", "osm"):
+        if getattr(ns, base) is None:
+            continue
+        clash = [k for k in ("net_file", "osm", "nodes", "edges", "connections") if k != base and getattr(ns, k) is not None]
+        if clash:
+            raise ScenarioError(f"{yaml_path}: net.{base} and net.{clash[0]} exclude each other: give one built net, "
+                                f"one OSM file or plain XML sources")
+        files = {base: _source(yaml_path, getattr(ns, base), base), "tls": _source(yaml_path, ns.tls, "tls")}
+        return {k: f for k, f in files.items() if f is not None}
     if ns.nodes is None or ns.edges is None:
         raise ScenarioError(f"{yaml_path}: net needs either 'net_file' or both 'nodes' and 'edges'")
     files = {k: _source(yaml_path, getattr(ns, k), k) for k in ("nodes", "edges", "connections", "tls")}
@@ -221,8 +254,15 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
     """The built .net.xml of a scenario (netconvert once, cached, deterministic)."""
     files = _sources(spec, yaml_path)
     if "net_file" in files:
-        return files["net_file"]
-    args = ["--offset.disable-normalization", "--no-turnarounds", *spec.net.netconvert_args]
+        if len(files) == 1 and not spec.net.netconvert_args:
+            return files["net_file"]
+        args = ["--offset.disable-normalization", *spec.net.netconvert_args]   # keep the built net's options
+    elif "osm" in files:
+        from .scenario_new import OSM_NETCONVERT_ARGS
+
+        args = [*OSM_NETCONVERT_ARGS, *spec.net.netconvert_args]
+    else:
+        args = ["--offset.disable-normalization", "--no-turnarounds", *spec.net.netconvert_args]
     import sumo
 
     key = _hash_key([f.read_bytes() for f in files.values()] + [k.encode() for k in files]
@@ -232,7 +272,7 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
     out = out_dir / f"{spec.name}.net.xml"
     if _cached_net_ok(out_dir, out, key):
         return out
-    flags = {"nodes": "--node-files", "edges": "--edge-files", "connections": "--connection-files", "tls": "--tllogic-files"}
+    flags = {"net_file": "--sumo-net-file", "osm": "--osm-files", "nodes": "--node-files", "edges": "--edge-files", "connections": "--connection-files", "tls": "--tllogic-files"}
     tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}-", dir=nets))
     try:
         cmd = [sumo_binary("netconvert")]
@@ -243,6 +283,8 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
         if r.returncode != 0 or not (tmp / out.name).is_file():
             msg = error_lines(r.stderr + r.stdout) or r.stderr.strip()
             raise ScenarioError(f"{yaml_path}: netconvert failed on the net sources:\n{msg}")
+        if "net_file" in files and "tls" in files:
+            _only_given_programs(tmp / out.name, files["tls"])
         (tmp / STAMP).write_text(f"{key} {_file_sha(tmp / out.name)}\n")
         if out_dir.exists():  # a damaged or stale entry: move it aside, then publish
             trash = Path(tempfile.mkdtemp(prefix=f".old-{spec.name}-", dir=nets))
@@ -262,6 +304,19 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return out
+
+
+_TL_LOGIC = re.compile(r'[ \t]*<tlLogic\b[^>]*?\bid="([^"]*)"[^>]*?\bprogramID="([^"]*)".*?</tlLogic>[ \t]*\n?', re.S)
+
+
+def _only_given_programs(net: Path, tls: Path) -> None:
+    """Drop from a rebuilt net the signal programs of the signals that `tls` defines, other than those it
+    defines (SUMO runs a signal's last program, so the net's own extra programs would win otherwise)."""
+    given = {(m.group(1), m.group(2)) for m in _TL_LOGIC.finditer(tls.read_text())}
+    ids = {i for i, _ in given}
+    text = net.read_text()
+    net.write_text(_TL_LOGIC.sub(lambda m: m.group(0) if m.group(1) not in ids or (m.group(1), m.group(2)) in given
+                                 else "", text))
 
 
 STAMP = "net.sha1"
@@ -294,10 +349,15 @@ def error_lines(text: str) -> str:
     return "\n".join(out)
 
 
+def from_dict_spec(data: dict) -> ScenarioSpec:
+    """A ScenarioSpec from a mapping (ConfigError on a bad field)."""
+    return from_dict(ScenarioSpec, data)
+
+
 def load_spec(yaml_path: Path) -> ScenarioSpec:
     data = load_yaml(yaml_path)
     try:
-        return from_dict(ScenarioSpec, data)
+        return from_dict_spec(data)
     except ConfigError as e:
         raise ScenarioError(f"{yaml_path}: {e}") from None
     except TypeError as e:  # missing required fields
@@ -349,10 +409,45 @@ def _check_against_net(sc: Scenario) -> None:
             raise ScenarioError(f"{where}: traffic.{grp} is empty")
         for i, e in enumerate(es):
             edge(e, f"traffic.{grp}[{i}]")
-    for s in sc.spec.ego.starts:
-        for g in sc.spec.ego.goals:
-            if not nm.shortest_route(s.edge, g.edge):
-                raise ScenarioError(f"{where}: no route from ego start edge {s.edge!r} to goal edge {g.edge!r}")
+    check_classes(sc, nm)
+
+
+def check_classes(sc: Scenario, nm, ego_vclass: str = "passenger", traffic_vclass: str = "passenger") -> None:
+    """ScenarioError naming the edge unless the ego's starts and goals admit `ego_vclass`, every start routes to
+    every goal for it, the traffic entries and exits admit `traffic_vclass` and each entry reaches an exit and
+    each exit is reached from an entry (U-turns back the same arm do not count)."""
+    where = sc.yaml_path
+
+    def admits(e: str, vc: str, what: str):
+        if not nm.edge_allows(e, vc):
+            cls = ", ".join(sorted(nm.edge_classes(e))) or "no class"
+            raise ScenarioError(f"{where}: {what} is edge {e!r}, whose lanes admit no {vc} vehicle (they admit: {cls}); "
+                                f"choose an edge a {vc} may drive on")
+
+    ego, tr = sc.spec.ego, sc.spec.traffic
+    for grp in ("starts", "goals"):
+        for i, s in enumerate(getattr(ego, grp)):
+            admits(s.edge, ego_vclass, f"ego.{grp}[{i}]")
+    for grp in ("entries", "exits"):
+        for i, e in enumerate(getattr(tr, grp)):
+            admits(e, traffic_vclass, f"traffic.{grp}[{i}]")
+    for s in ego.starts:
+        for g in ego.goals:
+            if not nm.shortest_route(s.edge, g.edge, ego_vclass):
+                raise ScenarioError(f"{where}: no route for a {ego_vclass} vehicle from ego start edge {s.edge!r} to "
+                                    f"goal edge {g.edge!r}")
+
+    def routes(a, b):
+        return a != b and not nm.is_reverse(a, b) and nm.shortest_route(a, b, traffic_vclass)
+
+    for i, a in enumerate(tr.entries):
+        if not any(routes(a, b) for b in tr.exits):
+            raise ScenarioError(f"{where}: traffic.entries[{i}] edge {a!r} reaches none of the exits for a "
+                                f"{traffic_vclass} vehicle")
+    for i, b in enumerate(tr.exits):
+        if not any(routes(a, b) for a in tr.entries):
+            raise ScenarioError(f"{where}: traffic.exits[{i}] edge {b!r} is reached from none of the entries by a "
+                                f"{traffic_vclass} vehicle")
 
 
 # --------------------------------------------------------------------------------------
@@ -436,6 +531,18 @@ def main(argv=None) -> int:
     e.add_argument("--aggressive", type=float, default=0.2)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--duration", type=float, default=600.0, help="seconds of sample demand")
+    n = sub.add_parser("new", help="write a scenario YAML for a junction of a SUMO net or OSM file "
+                                   "(sumo_bev.scenario_new)")
+    src = n.add_mutually_exclusive_group(required=True)
+    src.add_argument("--net", help="a built SUMO net (.net.xml)")
+    src.add_argument("--osm", help="an OpenStreetMap file (.osm), built with netconvert")
+    n.add_argument("--out", help="scenario YAML to write (needed unless --list)")
+    n.add_argument("--junction", help="junction id (default: the signalised junction with most approaches)")
+    n.add_argument("--through", metavar="IN,OUT", help="the ego's approach edge and leaving edge")
+    n.add_argument("--tls", choices=["keep", "fixed"], default="keep",
+                   help="keep the net's signal programs, or rebuild fixed-time ones")
+    n.add_argument("--crop", type=float, metavar="M", help="keep only edges within M metres of the junction (--net)")
+    n.add_argument("--list", action="store_true", help="list the junctions and their approaches, write nothing")
     a = ap.parse_args(argv)
     try:
         if a.cmd == "list":
@@ -445,14 +552,23 @@ def main(argv=None) -> int:
         elif a.cmd == "build":
             sc = load(a.scenario)
             print(sc.net_file)
+        elif a.cmd == "new":
+            from .scenario_new import new
+
+            if a.out is None and not a.list:
+                raise ScenarioError("scenario new: --out PATH.yaml is needed (or --list)")
+            print(new(a.out or "list.yaml", net=a.net, osm=a.osm, junction=a.junction, through=a.through,
+                      tls=a.tls, crop_m=a.crop, list_only=a.list))
         elif a.cmd == "export":
             cfg = export(a.scenario, a.dir, a.vehicles, a.aggressive, a.seed, a.duration)
             print(f"wrote {cfg}\nopen it with: sumo-gui -c {cfg}")
-    except (ScenarioError, ConfigError, OSError) as err:
+    except (ScenarioError, ConfigError, OSError) as err:   # (scenario_new.NewScenarioError is one)
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":   # through the package module, so errors raised elsewhere are this module's classes
+    from sumo_bev.scenario import main as _main
+
+    sys.exit(_main())
