@@ -15,14 +15,13 @@ from .atomic import write_text
 from .config import EnvConfig
 from .geometry import Boxes, centre_from_front, front_from_centre, sumo_angle_from_yaw, yaw_from_sumo_angle
 from .scenario import Scenario, cache_subdir, sumo_binary
+from .sim_errors import SimulationError  # noqa: F401 (callers import it from here too)
 from .traffic import vtypes_xml
 
 EGO_ID = "ego"
 _active: "SumoBridge | None" = None  # the bridge that owns this process's libsumo
 
 
-class SimulationError(RuntimeError):
-    """SUMO refused a command; the message says which and why."""
 
 
 def sumo_errors(args: list[str], timeout_s: float = 30.0) -> str:

@@ -107,7 +107,7 @@ class BackgroundTraffic:
             try:
                 sumo.route.add(rid, edges)
             except sumo.TraCIException as e:
-                from .bridge import SimulationError   # (bridge imports this module)
+                from .sim_errors import SimulationError
 
                 raise SimulationError(f"SUMO refused background route {rid} {edges[0]!r} -> {edges[-1]!r} "
                                       f"({len(edges)} edges): {e}") from None
@@ -129,7 +129,7 @@ class BackgroundTraffic:
             self.sumo.vehicle.add(vid, rid, typeID=typ, depart="now", departLane="best", departPos=depart_pos,
                                   departSpeed="max")
         except self.sumo.TraCIException as e:
-            from .bridge import SimulationError
+            from .sim_errors import SimulationError
 
             edges = self.route_edges[self.route_ids.index(rid)]
             raise SimulationError(f"SUMO refused to insert background vehicle {vid} ({self.tc.vclass}) on route "

@@ -10,6 +10,7 @@ import pytest
 import gymnasium as gym
 import sumo_bev
 from sumo_bev import scenario
+from sumo_bev.scenario import cli as scenario_cli
 from sumo_bev.config import ConfigError, EnvConfig, TrafficConfig, from_dict, merge
 from sumo_bev.bridge import SimulationError
 from sumo_bev.scenario import ScenarioError
@@ -346,7 +347,7 @@ def test_unusable_cache_location_is_named(tmp_path, monkeypatch, value, message)
     monkeypatch.chdir(tmp_path)
     scenario._load.cache_clear()  # loads are memoised per YAML path
     try:
-        assert scenario.main(["build", "intersection4"]) == 2
+        assert scenario_cli.main(["build", "intersection4"]) == 2
     finally:
         scenario._load.cache_clear()
     assert not (tmp_path / "nets").exists()
@@ -386,7 +387,7 @@ def test_damaged_cached_net_is_rebuilt(tmp_path, own_cache, damage):
 
 def test_export_into_a_file_is_a_named_error(tmp_path, capsys):
     (tmp_path / "f").write_text("x")
-    assert scenario.main(["export", "intersection4", str(tmp_path / "f")]) == 2
+    assert scenario_cli.main(["export", "intersection4", str(tmp_path / "f")]) == 2
     err = capsys.readouterr().err
     assert err == f"error: {tmp_path / 'f'}: the output path exists and is not a directory\n"
 

@@ -13,6 +13,7 @@ import yaml
 
 import sumo_bev
 from sumo_bev import scenario
+from sumo_bev.scenario import cli as scenario_cli
 from sumo_bev.drivers import RuleDriver
 from sumo_bev.netmap import NetMap
 from sumo_bev.scenario import ScenarioError
@@ -33,7 +34,7 @@ def _need(p: Path) -> Path:
 
 
 def _new(out: Path, *args) -> Path:
-    assert scenario.main(["new", *args, "--out", str(out)]) == 0
+    assert scenario_cli.main(["new", *args, "--out", str(out)]) == 0
     return out
 
 
@@ -95,7 +96,7 @@ def test_new_on_a_crop_of_the_osm_district_drivers_reach_the_goal_at_50_vehicles
 
 
 def test_list_shows_junctions_with_their_approaches(capsys):
-    assert scenario.main(["new", "--net", str(_need(BS)), "--list"]) == 0
+    assert scenario_cli.main(["new", "--net", str(_need(BS)), "--list"]) == 0
     out = capsys.readouterr().out
     first = out.splitlines()[0]
     assert first.startswith("'cluster_104171179_28142770_28298581_28298587'") and "traffic_light (4 approaches)" in first
@@ -104,7 +105,7 @@ def test_list_shows_junctions_with_their_approaches(capsys):
 
 @pytest.mark.timeout(60)
 def test_raw_osm_raceway_for_vip_only_is_a_named_error(tmp_path, capsys):
-    assert scenario.main(["new", "--osm", str(_need(RING)), "--out", str(tmp_path / "ring.yaml")]) == 2
+    assert scenario_cli.main(["new", "--osm", str(_need(RING)), "--out", str(tmp_path / "ring.yaml")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: spreewaldring.osm: no car scenario can be made")
     assert "admit only vip" in err and "Traceback" not in err
@@ -118,7 +119,7 @@ def test_raw_osm_raceway_for_vip_only_is_a_named_error(tmp_path, capsys):
     (["--through", "oops"], "expected IN,OUT"),
 ])
 def test_new_bad_choices_are_named_errors(tmp_path, capsys, args, message):
-    assert scenario.main(["new", "--net", str(_need(BS)), *args, "--out", str(tmp_path / "x.yaml")]) == 2
+    assert scenario_cli.main(["new", "--net", str(_need(BS)), *args, "--out", str(tmp_path / "x.yaml")]) == 2
     assert message in capsys.readouterr().err
 
 

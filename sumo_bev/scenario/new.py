@@ -27,10 +27,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from .netmap import DEFAULT_VCLASS
-from .config import from_dict
-from .region import ego_span
-from .scenario import SUMO_HOME_VAR, ScenarioError, Spot, sumo_home
+from ..netmap import DEFAULT_VCLASS
+from ..config import from_dict
+from ..region import ego_span
+from . import SUMO_HOME_VAR, ScenarioError, Spot, sumo_home
 
 START_BEFORE_M = 150.0
 """Ego start: metres before the stop line (less where the approach is shorter)."""
@@ -53,12 +53,6 @@ EDGE_END_M = 5.0
 LONG_PHASE_S = 300.0
 """A signal phase at least this long (s) gets a note suggesting --tls fixed."""
 SIGNAL_TYPES = ("traffic_light", "traffic_light_right_on_red", "traffic_light_unregulated")
-OSM_NETCONVERT_ARGS = ["--geometry.remove", "--ramps.guess", "--junctions.join", "--tls.guess-signals",
-                       "--tls.discard-simple", "--tls.join", "--roundabouts.guess", "--remove-edges.isolated",
-                       "--remove-edges.by-vclass", "pedestrian,bicycle,tram,rail_urban,rail,rail_electric,rail_fast,ship",
-                       "--no-turnarounds"]
-"""netconvert options for an OSM file: SUMO's recommendation for OSM imports (geometry cleaned, ramps, signals
-and junction clusters guessed and joined), edges only walkers, cycles, trains or ships may use dropped."""
 TLS_FIXED_ARGS = ["--tls.rebuild", "--tls.default-type", "static"]
 """netconvert options of ``--tls fixed``: every signal gets a new fixed-time programme (SUMO's default phases)."""
 TURNS = {"s": "straight", "l": "left", "r": "right", "L": "left", "R": "right"}
@@ -303,9 +297,9 @@ def new(out: Path, net: str | None = None, osm: str | None = None, junction: str
         through: str | None = None, tls: str = "keep", crop_m: float | None = None, list_only: bool = False,
         vclass: str = DEFAULT_VCLASS) -> str:
     """Write the scenario YAML to `out` (or, list_only, return the junction list); returns what to print."""
-    from .atomic import write_text
-    from .netmap import NetMap
-    from .scenario import Scenario, _check_against_net, build_net, from_dict_spec
+    from ..atomic import write_text
+    from ..netmap import NetMap
+    from . import Scenario, _check_against_net, build_net, from_dict_spec
 
     if (net is None) == (osm is None):
         raise NewScenarioError("give exactly one of --net X.net.xml or --osm X.osm")

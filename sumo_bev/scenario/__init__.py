@@ -16,24 +16,29 @@ CLI::
 """
 from __future__ import annotations
 
-import argparse
 import hashlib
 import math
 import os
 import re
 import shutil
 import subprocess
-import sys
 import tempfile
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
-from .config import ConfigError, from_dict, load_yaml, need
+from ..config import ConfigError, from_dict, load_yaml, need
 
 import sumo_nets
 
 NETS_DIR = Path(sumo_nets.__file__).resolve().parent
+
+OSM_NETCONVERT_ARGS = ["--geometry.remove", "--ramps.guess", "--junctions.join", "--tls.guess-signals",
+                       "--tls.discard-simple", "--tls.join", "--roundabouts.guess", "--remove-edges.isolated",
+                       "--remove-edges.by-vclass", "pedestrian,bicycle,tram,rail_urban,rail,rail_electric,rail_fast,ship",
+                       "--no-turnarounds"]
+"""netconvert options for an OSM file: SUMO's recommendation for OSM imports (geometry cleaned, ramps, signals
+and junction clusters guessed and joined), edges only walkers, cycles, trains or ships may use dropped."""
 
 
 class ScenarioError(ValueError):
@@ -50,7 +55,7 @@ class NetSpec:
 
     net_file: str | None = None
     osm: str | None = None
-    """An OpenStreetMap file, built with scenario_new.OSM_NETCONVERT_ARGS (+ netconvert_args)."""
+    """An OpenStreetMap file, built with OSM_NETCONVERT_ARGS (+ netconvert_args)."""
     nodes: str | None = None
     edges: str | None = None
     connections: str | None = None
@@ -258,7 +263,6 @@ def build_net(spec: ScenarioSpec, yaml_path: Path) -> Path:
             return files["net_file"]
         args = ["--offset.disable-normalization", *spec.net.netconvert_args]   # keep the built net's options
     elif "osm" in files:
-        from .scenario_new import OSM_NETCONVERT_ARGS
 
         args = [*OSM_NETCONVERT_ARGS, *spec.net.netconvert_args]
     else:
@@ -382,7 +386,7 @@ def load(name_or_path) -> Scenario:
 
 
 def _check_against_net(sc: Scenario) -> None:
-    from .netmap import NetMap
+    from ..netmap import NetMap
 
     where = sc.yaml_path
     try:
@@ -458,10 +462,10 @@ def check_classes(sc: Scenario, nm, ego_vclass: str = "passenger", traffic_vclas
 def export(name_or_path, out_dir, vehicles: int = 100, aggressive: float = 0.2, seed: int = 0,
            duration_s: float = 600.0) -> Path:
     """Write a .sumocfg (net, vehicle types, sample background demand) for sumo / sumo-gui."""
-    from .atomic import write_text
-    from .config import TrafficConfig
-    from .netmap import NetMap
-    from .traffic import demand_routes, vtypes_xml
+    from ..atomic import write_text
+    from ..config import TrafficConfig
+    from ..netmap import NetMap
+    from ..traffic import demand_routes, vtypes_xml
 
     sc = load(name_or_path)
     tc = TrafficConfig(vehicles=vehicles, aggressive=aggressive)
@@ -516,59 +520,3 @@ def export(name_or_path, out_dir, vehicles: int = 100, aggressive: float = 0.2, 
     cfg_path = out / f"{sc.name}.sumocfg"
     write_text(cfg_path, cfg)
     return cfg_path
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sumo_bev.scenario", description=__doc__.split("\n\n")[0])
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    sub.add_parser("list", help="list shipped scenarios")
-    b = sub.add_parser("build", help="build (netconvert) and check a scenario")
-    b.add_argument("scenario")
-    e = sub.add_parser("export", help="write a .sumocfg for sumo-gui")
-    e.add_argument("scenario")
-    e.add_argument("dir")
-    e.add_argument("--vehicles", type=int, default=100)
-    e.add_argument("--aggressive", type=float, default=0.2)
-    e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--duration", type=float, default=600.0, help="seconds of sample demand")
-    n = sub.add_parser("new", help="write a scenario YAML for a junction of a SUMO net or OSM file "
-                                   "(sumo_bev.scenario_new)")
-    src = n.add_mutually_exclusive_group(required=True)
-    src.add_argument("--net", help="a built SUMO net (.net.xml)")
-    src.add_argument("--osm", help="an OpenStreetMap file (.osm), built with netconvert")
-    n.add_argument("--out", help="scenario YAML to write (needed unless --list)")
-    n.add_argument("--junction", help="junction id (default: the signalised junction with most approaches)")
-    n.add_argument("--through", metavar="IN,OUT", help="the ego's approach edge and leaving edge")
-    n.add_argument("--tls", choices=["keep", "fixed"], default="keep",
-                   help="keep the net's signal programs, or rebuild fixed-time ones")
-    n.add_argument("--crop", type=float, metavar="M", help="keep only edges within M metres of the junction (--net)")
-    n.add_argument("--list", action="store_true", help="list the junctions and their approaches, write nothing")
-    a = ap.parse_args(argv)
-    try:
-        if a.cmd == "list":
-            for name, p in available().items():
-                spec = load_spec(p)
-                print(f"{name:16s} {spec.description}")
-        elif a.cmd == "build":
-            sc = load(a.scenario)
-            print(sc.net_file)
-        elif a.cmd == "new":
-            from .scenario_new import new
-
-            if a.out is None and not a.list:
-                raise ScenarioError("scenario new: --out PATH.yaml is needed (or --list)")
-            print(new(a.out or "list.yaml", net=a.net, osm=a.osm, junction=a.junction, through=a.through,
-                      tls=a.tls, crop_m=a.crop, list_only=a.list))
-        elif a.cmd == "export":
-            cfg = export(a.scenario, a.dir, a.vehicles, a.aggressive, a.seed, a.duration)
-            print(f"wrote {cfg}\nopen it with: sumo-gui -c {cfg}")
-    except (ScenarioError, ConfigError, OSError) as err:   # (scenario_new.NewScenarioError is one)
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":   # through the package module, so errors raised elsewhere are this module's classes
-    from sumo_bev.scenario import main as _main
-
-    sys.exit(_main())
