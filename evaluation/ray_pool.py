@@ -86,6 +86,10 @@ def run_units(tasks: list, workers: int, run_episode, init, init_args: tuple, de
         for _ in range(min(n, len(todo))):
             actors.append(actor_cls.remote(init, tuple(init_args), run_episode))
             where.append(actors[-1].where.remote())
+        try:  # every actor started (and said where) before any episode: a later death always names its process
+            ray.get(where)
+        except RayActorError as e:
+            raise WorkerDied(f"an evaluation actor died while it started: {_reason(e)}") from None
         for i in range(len(actors)):
             send(i, todo.pop(), 0, [])
         while busy:
