@@ -11,6 +11,7 @@ ray      the same short training of ``ours`` with 2 envs through the local vecto
          (training/ray_vector.py), in alternating blocks of one run: decisions/s of each and their ratio.
 methods  the cost of each method of :data:`COST_METHODS` (ours, dqn_cnn_e2e, sac_ae, curl):
          decisions/s, gradient updates/s and time shares of the same short run.
+updates  one gradient step of each pixel method against a plain Nature-DQN CNN step, same batch, same run.
 """
 from __future__ import annotations
 
@@ -192,6 +193,19 @@ def methods_section(args) -> dict:
                        "a SAC gradient step = critic + (every 2nd) actor/alpha + the auto-encoder or contrastive step; "
                        "gradient_updates_per_s = gradient steps per "
                        "second of update time (replay sampling included); share.dqn_update = the update's share of the run")
+    return out
+
+
+@section("updates")
+def updates_section(args) -> dict:
+    """One gradient step of each pixel method (dqn_cnn_e2e, sac_ae, curl) against a plain Nature-DQN CNN TD step on the
+    same uint8 batch, interleaved in one run: median ms and the ratios (benchmarks/updates.py)."""
+    from .updates import measure
+
+    out = measure(batch_sizes=(32, 64), rounds=max(5, args.blocks + 2))
+    for b, v in out.items():
+        if b.startswith("batch"):
+            log(f"updates: {b}: " + ", ".join(f"{k} {ms:.1f} ms" for k, ms in v["ms"].items()))
     return out
 
 

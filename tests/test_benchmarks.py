@@ -19,7 +19,7 @@ def test_every_section_is_registered_in_one_cli():
     r = _run("--help")
     assert r.returncode == 0, r.stderr
     choices = r.stdout.split("--only {", 1)[1].split("}", 1)[0].split(",")
-    assert set(choices) == {"results", "dataset", "vae", "agent", "methods", "ray"}
+    assert set(choices) == {"results", "dataset", "vae", "agent", "methods", "ray", "updates"}
 
 
 def test_a_tiny_simulator_run_gives_json_with_the_ratio_of_the_same_run():
@@ -36,3 +36,12 @@ def test_a_tiny_simulator_run_gives_json_with_the_ratio_of_the_same_run():
 def test_a_bad_scenario_is_a_usage_error_naming_it():
     r = _run("--scenarios", "no_such_net", "--only", "results")
     assert r.returncode == 2 and "no_such_net" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_update_section_times_every_pixel_method_beside_the_reference_in_one_run():
+    from benchmarks.updates import AGENTS, measure
+
+    out = measure(batch_sizes=(4,), rounds=1, shape=(11, 64, 64))
+    ms, ratio = out["batch4"]["ms"], out["batch4"]["over_nature_dqn"]
+    assert set(ms) == {"nature_dqn", *AGENTS} and all(v > 0 for v in ms.values())
+    assert all(abs(ratio[k] - ms[k] / ms["nature_dqn"]) < 0.01 + 0.01 * ratio[k] for k in AGENTS)  # same run's ratio

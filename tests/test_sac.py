@@ -161,10 +161,11 @@ def test_which_loss_trains_which_part(method):
         return {k for k, ps in before.items() if not all(torch.equal(p, q) for p, q in zip(ps, snap()[k]))}
 
     before = snap()
-    agent.actor_step(obs)
+    agent.actor_step(agent.encoder(obs).detach())
     assert changed(before) == {"actor"}
     before = snap()
-    out = agent.aux_step(batch, obs, rng, 0)
+    assert agent.aux_due(0)
+    out = agent.aux_step(batch, obs, agent.encoder(obs), rng)
     assert changed(before) == {"encoder", "aux"} and out
     agent = _agent(method)  # fresh: its target encoder equals its encoder
     before = snap()

@@ -120,20 +120,22 @@ class CURLAgent(SACAgent):
     def views(self, batch, rng):
         return self.crop(batch["state"], rng), self.crop(batch["next_state"], rng)
 
-    def contrastive_loss(self, anchor: torch.Tensor, positive: torch.Tensor) -> torch.Tensor:
+    def contrastive_loss(self, anchor: torch.Tensor, positive: torch.Tensor, q: torch.Tensor | None = None) -> torch.Tensor:
         """InfoNCE with bilinear logits q^T W k: query = online encoder(anchor), key = momentum encoder(positive);
-        the positives are the diagonal of the (B, B) logits."""
-        q = self.encoder(anchor)
+        the positives are the diagonal of the (B, B) logits. ``q``: the anchor's latent when the caller has it."""
+        if q is None:
+            q = self.encoder(anchor)
         with torch.no_grad():
             k = self.encoder_target(positive)
         logits = q @ (self.curl_w.W @ k.T)
         logits = logits - logits.max(dim=1, keepdim=True).values
         return F.cross_entropy(logits, torch.arange(len(logits), device=logits.device))
 
-    def aux_step(self, batch, obs, rng, step) -> dict:
-        if step % self.sac.curl.update_freq:
-            return {}
-        loss = self.contrastive_loss(obs, self.crop(batch["state"], rng))  # anchor = the critic's crop
+    def aux_due(self, step: int) -> bool:
+        return step % self.sac.curl.update_freq == 0
+
+    def aux_step(self, batch, obs, z, rng) -> dict:
+        loss = self.contrastive_loss(obs, self.crop(batch["state"], rng), z)  # anchor = the critic's crop
         opt = self.aux_opt["cpc"]
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -73,7 +73,8 @@ def conv_sizes(obs_shape, cfg: CNNConfig) -> list[tuple[int, int]]:
 def pixels_in(x: torch.Tensor) -> torch.Tensor:
     """uint8-valued (B, C, H, W) BEV pixel values -> float in [0, 1] in channels-last memory order, the order the
     pixel encoders' conv weights are kept in (faster convolutions on a CPU; the values are the same)."""
-    return (x.float() * (1.0 / 255.0)).contiguous(memory_format=torch.channels_last)
+    x = x.contiguous(memory_format=torch.channels_last)  # reordered as uint8 (a quarter of the bytes), then one float copy
+    return x * (1.0 / 255.0) if x.is_floating_point() else x.float().mul_(1.0 / 255.0)
 
 
 class PixelEncoder(nn.Module):

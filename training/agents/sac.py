@@ -140,7 +140,12 @@ class SACEncoder(nn.Module):
         self.features = cnn.features
 
     def forward(self, x):
-        z = self.ln(self.fc(self.conv(pixels_in(x))))
+        return self.embed(pixels_in(x))
+
+    def embed(self, x: torch.Tensor) -> torch.Tensor:
+        """The latent of frames already scaled by :func:`pixels_in` (float in [0, 1], channels-last): a batch
+        converted once serves every encoder pass of a gradient step."""
+        z = self.ln(self.fc(self.conv(x)))
         return torch.tanh(z) if self.tanh else z
 
 
@@ -292,37 +297,49 @@ class SACAgent:
         return self._obs(batch["state"]), self._obs(batch["next_state"])
 
     def learn(self, batch: dict, rng: np.random.Generator) -> dict:
-        """One gradient step on a replay batch; returns its losses ('td_loss' = the critic's)."""
+        """One gradient step on a replay batch; returns its losses ('td_loss' = the critic's).
+
+        Each view is scaled to float once (:func:`pixels_in`) for all its encoder passes, and the online encoder's
+        latent of ``obs`` after the critic's step is computed once: the actor (detached) and the representation loss
+        (with its gradient) both read it, as nothing between them changes the online encoder."""
         dev, sac, step = self.device, self.sac, self.gradient_steps
         obs, nxt = self.views(batch, rng)
+        obs_f, nxt_f = pixels_in(obs), pixels_in(nxt)
         a = torch.as_tensor(batch["action"], device=dev).long()
         r = torch.as_tensor(batch["reward"], device=dev, dtype=torch.float32)
         done = torch.as_tensor(batch["terminated"], device=dev, dtype=torch.float32)
         alpha = self.alpha.detach()
         with torch.no_grad():  # soft value of s' under π, from the target critic
-            logp2 = torch.log_softmax(self.actor(self.encoder(nxt)), dim=1)
-            q1t, q2t = self.critic_target(self.encoder_target(nxt))
+            logp2 = torch.log_softmax(self.actor(self.encoder.embed(nxt_f)), dim=1)
+            q1t, q2t = self.critic_target(self.encoder_target.embed(nxt_f))
             v2 = (logp2.exp() * (torch.min(q1t, q2t) - alpha * logp2)).sum(1)
             y = r + self.gamma * (1.0 - done) * v2
-        q1, q2 = self.critic(self.encoder(obs))
+        q1, q2 = self.critic(self.encoder.embed(obs_f))
         q1a, q2a = q1.gather(1, a[:, None]).squeeze(1), q2.gather(1, a[:, None]).squeeze(1)
         critic_loss = F.mse_loss(q1a, y) + F.mse_loss(q2a, y)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
         out = {"td_loss": float(critic_loss.detach()), "q_mean": float(q1a.detach().mean())}
-        if step % sac.actor_update_freq == 0:
-            out.update(self.actor_step(obs))
+        aux = self.aux_due(step)
+        actor_due = step % sac.actor_update_freq == 0
+        z = None
+        if aux or actor_due:
+            with torch.set_grad_enabled(aux):
+                z = self.encoder.embed(obs_f)
+        if actor_due:
+            out.update(self.actor_step(z.detach()))
         if step % sac.target_update_freq == 0:
             soft_update(self.critic, self.critic_target, sac.critic_tau)
             soft_update(self.encoder, self.encoder_target, sac.encoder_tau)
-        out.update(self.aux_step(batch, obs, rng, step))
+        if aux:
+            out.update(self.aux_step(batch, obs, z, rng))
         self.gradient_steps += 1
         return out
 
-    def actor_step(self, obs: torch.Tensor) -> dict:
-        with torch.no_grad():  # the actor sees the encoder's features detached; Q is a fixed target here
-            z = self.encoder(obs)
+    def actor_step(self, z: torch.Tensor) -> dict:
+        """The actor's and α's step on the (detached) latent ``z`` of the batch; Q is a fixed target here."""
+        with torch.no_grad():
             q = torch.min(*self.critic(z))
         logp = torch.log_softmax(self.actor(z), dim=1)
         p = logp.exp()
@@ -338,8 +355,13 @@ class SACAgent:
         return {"actor_loss": float(actor_loss.detach()), "entropy": float(entropy.mean()),
                 "alpha": float(self.alpha.detach()) / self.reward_scale}
 
-    def aux_step(self, batch: dict, obs: torch.Tensor, rng: np.random.Generator, step: int) -> dict:
-        """The representation loss's gradient step (none in plain SAC)."""
+    def aux_due(self, step: int) -> bool:
+        """Whether gradient step ``step`` takes the representation loss's step (never in plain SAC)."""
+        return False
+
+    def aux_step(self, batch: dict, obs: torch.Tensor, z: torch.Tensor, rng: np.random.Generator) -> dict:
+        """The representation loss's gradient step on the batch's view ``obs`` (uint8) and its online latent ``z``
+        (with its gradient); called when :meth:`aux_due` (never in plain SAC)."""
         return {}
 
     # -- saving ---------------------------------------------------------------------------
