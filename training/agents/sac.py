@@ -90,6 +90,11 @@ class SACConfig(AgentConfig):
     """Polyak rate of the target (CURL: momentum) encoder."""
     actor_update_freq: int = 2
     """Gradient steps between actor and α updates."""
+    target_q: str = "min"
+    """How the twin target critics make the soft value of s': ``min`` (SAC's clipped double Q) or ``mean`` (their
+    average: no pessimistic bias on actions whose outcome varies)."""
+    critic_loss: str = "mse"
+    """The critics' regression loss: ``mse`` (SAC) or ``huber`` (smooth L1, the DQN methods' TD loss)."""
     target_update_freq: int = 2
     """Gradient steps between target updates."""
 
@@ -118,6 +123,8 @@ class SACConfig(AgentConfig):
         need(self.actor_update_freq >= 1 and self.target_update_freq >= 1, "actor_update_freq/target_update_freq",
              "must be >= 1")
         need(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden", "needs layers of width >= 1")
+        need(self.target_q in ("min", "mean"), "target_q", f"must be 'min' or 'mean', got {self.target_q!r}")
+        need(self.critic_loss in ("mse", "huber"), "critic_loss", f"must be 'mse' or 'huber', got {self.critic_loss!r}")
 
 
 # --------------------------------------------------------------------------------------
@@ -312,11 +319,13 @@ class SACAgent:
         with torch.no_grad():  # soft value of s' under π, from the target critic
             logp2 = torch.log_softmax(self.actor(self.encoder.embed(nxt_f)), dim=1)
             q1t, q2t = self.critic_target(self.encoder_target.embed(nxt_f))
-            v2 = (logp2.exp() * (torch.min(q1t, q2t) - alpha * logp2)).sum(1)
+            qt = torch.min(q1t, q2t) if sac.target_q == "min" else 0.5 * (q1t + q2t)
+            v2 = (logp2.exp() * (qt - alpha * logp2)).sum(1)
             y = r + self.gamma * (1.0 - done) * v2
         q1, q2 = self.critic(self.encoder.embed(obs_f))
         q1a, q2a = q1.gather(1, a[:, None]).squeeze(1), q2.gather(1, a[:, None]).squeeze(1)
-        critic_loss = F.mse_loss(q1a, y) + F.mse_loss(q2a, y)
+        loss = F.mse_loss if sac.critic_loss == "mse" else F.smooth_l1_loss
+        critic_loss = loss(q1a, y) + loss(q2a, y)
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
