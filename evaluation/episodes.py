@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from sumo_bev.atomic import check_output_dir, output_error, remove_if_empty, write_text
-from sumo_bev.config import ConfigError, EnvConfig, deep_merge, merge
+from sumo_bev.config import CONTROLS, ConfigError, EnvConfig, deep_merge, merge
 from sumo_bev.csvio import read_csv, write_csv_atomic
 
 from .protocol import (EPISODE_COLUMNS, EVAL_SEED_BASE, PROTOCOL_KEYS, RESULT_COLUMNS, RUN_STRIDE, eval_seed, gif_name,
@@ -57,8 +57,8 @@ def preflight(entries: list[dict], control: str | None, env_overrides: dict, dev
             raise ValueError(f"the policies were trained with different control modes {sorted(controls)}: "
                              f"evaluate them separately")
         control = controls.pop() if controls else "speed"
-    if control not in ("full", "speed"):
-        raise ValueError(f"--control must be 'full' or 'speed', got {control!r}")
+    if control not in CONTROLS:
+        raise ValueError(f"--control must be one of {', '.join(CONTROLS)}, got {control!r}")
     # env overrides: the policies' bev/ego (their observation and actions), then the command's
     pols, desc = [], []
     for e in entries:
@@ -185,7 +185,8 @@ def run_episode(env, policy, seed: int, vehicles: int, aggressive: float, on_res
         policy.attach(getattr(env, "unwrapped", env))
     total, steps = 0.0, 0
     while True:
-        a = int(policy.act(obs[None])[0])
+        a = policy.act(obs[None])[0]  # an action index, or (control 'accel') a float32 command (1,)
+        a = int(a) if np.ndim(a) == 0 else a
         prev_obs = obs
         obs, r, term, trunc, info = env.step(a)
         total += float(r)

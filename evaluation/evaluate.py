@@ -47,7 +47,7 @@ import sys
 from pathlib import Path
 
 from sumo_bev.bridge import SimulationError
-from sumo_bev.config import ConfigError, parse_sets
+from sumo_bev.config import CONTROLS, ConfigError, parse_sets
 from sumo_bev.distributed import ExecutorError
 from sumo_bev.procs import WorkerDied
 
@@ -80,7 +80,8 @@ def build_parser(prog: str, description: str, default_scenario: str) -> argparse
     ap.add_argument("--scenario", default=default_scenario, help=f"scenario name or YAML (default {default_scenario})")
     ap.add_argument("--aggressive", type=float, default=0.2,
                     help="share of aggressive drivers (default 0.2; the paper's 5-way intersection tables use 0.5)")
-    ap.add_argument("--control", choices=["full", "speed"], help="control mode (default: the policies'; the paper's tables: speed)")
+    ap.add_argument("--control", choices=list(CONTROLS), help="control mode (default: the policies'; the paper's "
+                    "tables: speed; accel: the continuous methods and scripted / reference drivers)")
     ap.add_argument("--out", required=True, help="output directory (resumed if it holds results.csv)")
     ap.add_argument("--record", type=int, default=0, metavar="N", help="GIFs of the first N episodes of run 0 per method and vehicle count")
     ap.add_argument("--record-every", type=int, default=2, help="steps between recorded frames (default 2)")

@@ -1,15 +1,17 @@
 """Policies for evaluation: trained agents (greedy) and scripted baselines.
 
 Every policy maps a batch of uint8 BEV observations ``(B, 11, H, W)`` to integer actions
-``(B,)`` (:class:`Policy`). A trained policy is its method's representation (the registry
+``(B,)`` (:class:`Policy`), or, under the continuous control ``'accel'``, to float32 commands
+``(B, 1)`` in [-1, 1]. A trained policy is its method's representation (the registry
 :data:`training.methods.METHODS`: a frozen VAE's state pipeline,
 :class:`training.latent_env.FrozenRepresentation` with the method's hazard flag, or the BEV
 pixels as they are for the pixel methods) followed by the exported greedy network (the pixel
 methods' includes their CNN encoder), acting greedily: argmax Q for the DQN methods, argmax of
-the actor's probabilities for the discrete-SAC methods ``sac_ae`` and ``curl``. With
+the actor's probabilities for the discrete-SAC methods ``sac_ae`` and ``curl``, tanh(μ) of the
+actor for the continuous-SAC methods ``sac_ae_continuous`` and ``curl_continuous``. With
 ``act="behaviour"`` a trained policy acts as its agent did at the end of training instead
 (epsilon-greedy with the run's ``eps_end`` for the DQN methods, a sample of the actor's
-probabilities for the SAC methods), drawing from a generator seeded by the episode seed: a
+probabilities or of its squashed Gaussian for the SAC methods), drawing from a generator seeded by the episode seed: a
 diagnostic of the gap between training and greedy evaluation, not the tables' protocol.
 
     from evaluation.policies import load_policy
@@ -37,7 +39,9 @@ from sumo_bev.ego import action_table
 
 SCRIPTED = ("always_brake", "always_accelerate", "always_coast", "random")
 """Scripted policies: constant full brake / full throttle / coasting (no steering), or uniform random actions
-(seeded by the episode seed, so reproducible)."""
+(seeded by the episode seed, so reproducible). Under control 'accel': the commands -1, +1, 0, or uniform in [-1, 1]."""
+ACCEL_COMMANDS = {"always_brake": -1.0, "always_accelerate": 1.0, "always_coast": 0.0}
+"""The constant commands of the scripted policies under control 'accel'."""
 REFERENCE = ("rule", "autopilot")
 """Privileged reference drivers (sumo_bev.drivers): they read the simulation, not the BEV."""
 
@@ -48,12 +52,13 @@ class Policy(Protocol):
     method: str
     control: str
     n_actions: int
+    """Discrete actions (0 under control 'accel')."""
 
     def reset(self, seed: int) -> None:
         """Called at the start of every episode with its seed."""
 
     def act(self, bev: np.ndarray) -> np.ndarray:
-        """uint8 (B, 11, H, W) (or (11, H, W)) -> int64 actions (B,)."""
+        """uint8 (B, 11, H, W) (or (11, H, W)) -> int64 actions (B,); control 'accel': float32 commands (B, 1)."""
 
     def explain(self, bev: np.ndarray) -> dict | None:
         """What the policy 'sees' for one (11, H, W) frame (recording): VAE head outputs and hazard, or None."""
@@ -78,9 +83,14 @@ class ScriptedPolicy:
         if name not in SCRIPTED:
             raise ValueError(f"unknown scripted policy {name!r}: choose one of {', '.join(SCRIPTED)}")
         table = action_table(ego or EgoConfig(), control)
-        self.name, self.control, self.n_actions = name, control, len(table)
+        self.name, self.control = name, control
+        self.n_actions = 0 if control == "accel" else len(table)
         self.label = label or name
         self.method = f"scripted:{name}"
+        self._rng = np.random.default_rng(0)
+        if control == "accel":
+            self.action = ACCEL_COMMANDS.get(name)
+            return
         accel = table[:, 0]
         straight = np.ones(len(table), bool) if control == "speed" else np.isclose(table[:, 1], 0.0)
         idx = np.nonzero(straight)[0]
@@ -92,13 +102,16 @@ class ScriptedPolicy:
             self.action = int(idx[np.argmin(np.abs(accel[idx]))])
         else:
             self.action = None
-        self._rng = np.random.default_rng(0)
 
     def reset(self, seed: int) -> None:
         self._rng = np.random.default_rng(int(seed))
 
     def act(self, bev) -> np.ndarray:
         n = len(_batch(bev))
+        if self.control == "accel":
+            if self.action is None:
+                return self._rng.uniform(-1.0, 1.0, (n, 1)).astype(np.float32)
+            return np.full((n, 1), self.action, np.float32)
         if self.action is None:
             return self._rng.integers(0, self.n_actions, n).astype(np.int64)
         return np.full(n, self.action, np.int64)
@@ -114,14 +127,15 @@ class ScriptedPolicy:
 class ReferencePolicy:
     """A privileged reference driver: ``rule`` (sumo_bev.drivers.RuleDriver) or ``autopilot`` (SUMO drives the ego).
 
-    Needs the env: ``attach(env)`` after every reset (evaluation.episodes.run_episode does it).
+    Needs the env: ``attach(env)`` after every reset (evaluation.episodes.run_episode does it). Under control
+    'accel' the rule driver's chosen level (an index of ``env.actions``) is sent as that level's command.
     """
 
     def __init__(self, name: str, control: str = "speed", ego: EgoConfig | None = None, label: str | None = None):
         if name not in REFERENCE:
             raise ValueError(f"unknown reference driver {name!r}: choose one of {', '.join(REFERENCE)}")
         self.name, self.control = name, control
-        self.n_actions = len(action_table(ego or EgoConfig(), control))
+        self.n_actions = 0 if control == "accel" else len(action_table(ego or EgoConfig(), control))
         self.label = label or name
         self.method = f"reference:{name}"
         self.env = None
@@ -147,9 +161,11 @@ class ReferencePolicy:
         n = len(_batch(bev))
         if self.env is None:
             raise RuntimeError(f"reference driver {self.name!r} reads the simulation: call attach(env) after reset()")
-        if self.driver is None:
-            return np.zeros(n, np.int64)  # SUMO drives; the env ignores the action
-        return np.full(n, self.driver.act(self.env), np.int64)
+        accel = self.control == "accel"
+        if self.driver is None:  # SUMO drives; the env ignores the action
+            return np.zeros((n, 1), np.float32) if accel else np.zeros(n, np.int64)
+        a = self.driver.act(self.env)
+        return np.full((n, 1), self.env.actions[a, 0], np.float32) if accel else np.full(n, a, np.int64)
 
     def explain(self, bev) -> dict | None:
         return None
@@ -181,6 +197,8 @@ class LearnedPolicy:
         self.label = label or (self.method if act == "greedy" else f"{self.method}_{act}")
         self.control = meta["control"]
         self.n_actions = int(meta["n_actions"])
+        self.action_dim = int(meta.get("action_dim", 0))
+        """Size of a continuous action (0: discrete actions)."""
         self.device = next(q.parameters()).device
         self.rng = np.random.default_rng(BEHAVIOUR_SEED)
 
@@ -193,6 +211,8 @@ class LearnedPolicy:
         q = self.q(torch.as_tensor(states, dtype=torch.float32, device=self.device))
         if self.act_mode == "behaviour":
             return self.agent.behaviour_action(q, self.rng, self.meta["config"])
+        if self.action_dim:  # a continuous agent: its greedy action from the network's output
+            return self.agent.greedy_action(q)
         return q.argmax(dim=1).cpu().numpy().astype(np.int64)
 
     @torch.no_grad()
@@ -219,6 +239,7 @@ class LearnedPolicy:
     def describe(self) -> dict:
         return {"kind": "learned", "path": self.path, "label": self.label, "method": self.method,
                 "control": self.control, "act": self.act_mode, **self.rep.describe(), "n_actions": self.n_actions,
+                **({"action_dim": self.action_dim} if self.action_dim else {}),
                 "trained_on": (self.meta.get("config") or {}).get("scenario")}
 
 
@@ -290,6 +311,10 @@ def load_policy(spec, control: str | None = None, label: str | None = None, enco
     if control is not None and control != pol.control:
         raise ValueError(f"{s}: the policy was trained with control {pol.control!r} ({pol.n_actions} actions), "
                          f"not {control!r}: evaluate it with --control {pol.control}")
+    if pol.action_dim:
+        if pol.action_dim != 1:
+            raise ValueError(f"{s}: the policy acts with {pol.action_dim} numbers, control {pol.control!r} takes one")
+        return pol
     n = len(action_table(ego or EgoConfig(), pol.control))
     if n != pol.n_actions:
         raise ValueError(f"{s}: the policy has {pol.n_actions} actions but the environment's control "

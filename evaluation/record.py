@@ -26,6 +26,13 @@ MAX_GIF_BYTES = 1_000_000
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
+def action_text(action) -> str:
+    """An action as the frame's caption shows it: '-' (none), the index, or a continuous command (+0.42)."""
+    if action is None:
+        return "-"
+    return str(int(action)) if np.ndim(action) == 0 else " ".join(f"{float(v):+.2f}" for v in np.ravel(action))
+
+
 def _label(img, text, org=(4, 14), scale=0.4, colour=(255, 255, 255)):
     cv2.putText(img, text, org, FONT, scale, (0, 0, 0), 3, cv2.LINE_AA)
     cv2.putText(img, text, org, FONT, scale, colour, 1, cv2.LINE_AA)
@@ -87,7 +94,7 @@ class EpisodeRecorder:
                                 ("OFF ROAD", "off_road")) if ev.get(k)]
         _label(strip, self.title, (4, 14), 0.38, (230, 230, 230))
         lines = [f"step {step}  t {step * self.dt:5.1f} s",
-                 f"v {speed:4.1f} m/s  action {'-' if action is None else int(action)}",
+                 f"v {speed:4.1f} m/s  action {action_text(action)}",
                  f"r {0.0 if reward is None else reward:+6.2f}  return {self.ret:+8.1f}",
                  f"hazard {'n/a' if h is None else f'{h:+.4f}'}  " + " ".join(flags)]
         for j, t in enumerate(lines):

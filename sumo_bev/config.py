@@ -252,6 +252,11 @@ class BEVConfig:
         need(self.history_stride >= 1, where, "history_stride", "must be >= 1")
 
 
+CONTROLS = ("full", "speed", "accel")
+"""The control modes of the env (EnvConfig.control): 'full' and 'speed' take discrete actions, 'accel' a continuous
+longitudinal command."""
+
+
 @dataclass
 class EgoConfig:
     """Ego vehicle: kinematic bicycle model and the action mapping (SI units)."""
@@ -272,11 +277,12 @@ class EgoConfig:
     initial_speed: float = 0.0
     """m/s at the start of an episode."""
     accel_levels: list[float] = field(default_factory=lambda: [-0.3, 0.0, 0.3])
-    """Discrete acceleration commands (negative = brake fraction, positive = throttle fraction)."""
+    """Discrete acceleration commands (negative = brake fraction, positive = throttle fraction); under control 'accel'
+    the levels the reference drivers choose among (the action itself is any command in [-1, 1])."""
     steer_levels: list[float] = field(default_factory=lambda: [-0.15, 0.0, 0.15])
     """Discrete steering commands (fraction of max wheel angle, positive = left) for control='full'."""
     tracker_lookahead_s: float = 0.8
-    """Pure-pursuit look-ahead time for control='speed' (distance = max(min, v*t))."""
+    """Pure-pursuit look-ahead time for control='speed' and 'accel' (distance = max(min, v*t))."""
     tracker_lookahead_min_m: float = 4.0
     vclass: str = "passenger"
     """SUMO vehicle class of the ego: its route, lanes and the drawn road use only lanes this class may drive."""
@@ -408,7 +414,7 @@ class SimConfig:
     """Seconds per simulation step (the ego's control period)."""
     lateral_resolution: float | None = None
     """Sublane resolution in metres so neighbours react to an ego straddling a lane line; 0 disables.
-    None = 0.8 with control 'full' (the ego can straddle lane lines) and 0 with 'speed' (the route
+    None = 0.8 with control 'full' (the ego can straddle lane lines) and 0 with 'speed' / 'accel' (the route
     tracker keeps it in its lane; the sublane model makes SUMO about 3x slower)."""
     warmup_s: float | None = None
     """Seconds of traffic before the ego enters; None = the scenario's value."""
@@ -442,7 +448,8 @@ class EnvConfig:
     """Everything an environment needs besides the scenario."""
 
     control: str = "full"
-    """'full': 9 actions (acceleration x steering); 'speed': 3 acceleration actions, route tracker steers."""
+    """'full': 9 actions (acceleration x steering); 'speed': 3 acceleration actions, route tracker steers; 'accel': one
+    continuous longitudinal command in [-1, 1] (Box(-1, 1, (1,))), the same route tracker steers."""
     decision_s: float = 0.5
     """Seconds per env step (action repeat): the action is held for decision_s / sim.step_length SUMO
     steps, rewards summed; events are checked every SUMO step and the first terminating one ends
@@ -458,7 +465,7 @@ class EnvConfig:
     terminate_off_road: bool = True
 
     def validate(self, where=""):
-        need(self.control in ("full", "speed"), where, "control", f"must be 'full' or 'speed', got {self.control!r}")
+        need(self.control in CONTROLS, where, "control", f"must be one of {', '.join(CONTROLS)}, got {self.control!r}")
         need(self.goal_tolerance_m > 0, where, "goal_tolerance_m", "must be > 0")
         k = self.decision_s / self.sim.step_length
         need(self.decision_s > 0 and abs(k - round(k)) < 1e-6 and round(k) >= 1, where, "decision_s",

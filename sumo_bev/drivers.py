@@ -15,8 +15,10 @@
     (at the env's brake action) to the obstacle's own stopping point with ``min_gap_m``
     to spare; it prefers throttle (up to ``cruise_speed``), then coasting, then braking.
 
-  Steering: with control 'speed' the env's route tracker steers; with 'full' the driver
-  takes the steering level closest to the same pure-pursuit command.
+  Steering: with control 'speed' or 'accel' the env's route tracker steers and ``act`` returns
+  the index of the chosen level in ``env.actions`` (under 'accel' the action to send is that
+  level's command, ``env.actions[i, 0]``); with 'full' the driver takes the steering level
+  closest to the same pure-pursuit command.
 * ``autopilot``: SUMO's own driver model drives the ego along the env's route
   (:meth:`sumo_bev.env.SumoBEVEnv.drive_by_sumo`); the env's detector judges it like any
   policy.

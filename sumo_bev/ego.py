@@ -1,4 +1,4 @@
-"""The ego vehicle: kinematic bicycle model, discrete actions and a route tracker.
+"""The ego vehicle: kinematic bicycle model, its actions (discrete, or a continuous command) and a route tracker.
 
 State is world frame: centre (x, y) in metres, yaw in radians (CCW from east), speed in
 m/s. The model integrates at the simulation step (0.1 s by default); the result is
@@ -12,7 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import EgoConfig
+from .config import CONTROLS, EgoConfig
+
+TRACKED = ("speed", "accel")
+"""The control modes in which the route tracker (:func:`pure_pursuit`) steers."""
 from .geometry import Polyline
 
 
@@ -38,13 +41,32 @@ def action_table(cfg: EgoConfig, control: str) -> np.ndarray:
     """Rows (accel command, steer command) per discrete action.
 
     full: every (accel, steer) pair, accel major: with the defaults action 4 = (0, 0);
-    speed: one row per accel command, steer = NaN (the tracker steers).
+    speed: one row per accel command, steer = NaN (the tracker steers);
+    accel: the same rows as speed: the levels the reference drivers choose among (the env's action is the
+    command itself, :func:`accel_command`).
     """
     if control == "full":
         return np.array(list(itertools.product(cfg.accel_levels, cfg.steer_levels)), dtype=np.float64)
-    if control == "speed":
+    if control in TRACKED:
         return np.array([[a, np.nan] for a in cfg.accel_levels], dtype=np.float64)
-    raise ValueError(f"control must be 'full' or 'speed', got {control!r}")
+    raise ValueError(f"control must be one of {', '.join(CONTROLS)}, got {control!r}")
+
+
+def accel_command(action) -> float:
+    """The longitudinal command in [-1, 1] of a control='accel' action (a number or shape (1,)): finite values are
+    clipped to [-1, 1]; NaN / inf and other shapes are a ValueError."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be a longitudinal command in [-1, 1] (a number or shape (1,)), "
+                         f"got {action!r}") from None
+    if a.shape not in ((), (1,)):
+        raise ValueError(f"action must be a longitudinal command in [-1, 1] (a number or shape (1,)), got shape "
+                         f"{a.shape}")
+    v = float(a.reshape(()))
+    if not math.isfinite(v):
+        raise ValueError(f"action {v} is not finite: control 'accel' takes a command in [-1, 1]")
+    return min(1.0, max(-1.0, v))
 
 
 def longitudinal_accel(cfg: EgoConfig, command: float, speed: float) -> float:

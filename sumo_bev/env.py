@@ -2,7 +2,9 @@
 
 Observation: ``Box(0, 255, (11, H, W), uint8)``, channels as in :mod:`sumo_bev.channels`.
 Actions: ``Discrete(9)`` for control='full' (accel x steer, see :func:`sumo_bev.ego.action_table`),
-``Discrete(3)`` for control='speed' (accel only; a pure-pursuit tracker steers along the route).
+``Discrete(3)`` for control='speed' (accel only; a pure-pursuit tracker steers along the route),
+``Box(-1, 1, (1,), float32)`` for control='accel' (the longitudinal command itself, scaled as the discrete
+levels are, :func:`sumo_bev.ego.longitudinal_accel`; clipped to [-1, 1]; the same tracker steers).
 One env step is one decision of ``decision_s`` seconds (default 0.5 s): the action is held
 for ``decision_s / sim.step_length`` SUMO steps. Events are checked and the ego's history is
 recorded every SUMO step; the step ends early at the first terminating event; the BEV is
@@ -28,7 +30,7 @@ import numpy as np
 from .bridge import SimulationError, SumoBridge
 from .channels import CHANNELS, to_rgb
 from .config import ConfigError, EnvConfig, merge
-from .ego import EgoState, action_table, pure_pursuit, step_bicycle
+from .ego import TRACKED, EgoState, accel_command, action_table, pure_pursuit, step_bicycle
 from .events import EventDetector, leader_gap
 from .geometry import Boxes, front_from_centre, wrap_angle
 from .netmap import DEFAULT_VCLASS, NetMap
@@ -77,7 +79,9 @@ class SumoBEVEnv(gym.Env):
         c = self.cfg
         self.dt = c.sim.step_length
         self.actions = action_table(c.ego, c.control)
-        self.action_space = gym.spaces.Discrete(len(self.actions))
+        """Rows (accel command, steer command) of the discrete actions; under 'accel' the levels drivers pick among."""
+        self.action_space = (gym.spaces.Box(-1.0, 1.0, (1,), np.float32) if c.control == "accel"
+                             else gym.spaces.Discrete(len(self.actions)))
         self.observation_space = gym.spaces.Box(0, 255, (len(CHANNELS), c.bev.height, c.bev.width), np.uint8)
         if (c.ego.vclass, c.traffic.vclass) != (DEFAULT_VCLASS, DEFAULT_VCLASS):   # load() checked the default
             check_classes(self.scenario, self.nm, c.ego.vclass, c.traffic.vclass)
@@ -229,8 +233,10 @@ class SumoBEVEnv(gym.Env):
             raise RuntimeError("step() called after close(): call reset() to start a new episode" if self._closed else
                                "step() called before reset()" if not self._ended else
                                "step() called after the episode ended: call reset()")
-        a = _as_action(action, self.action_space.n)
-        accel_cmd, steer_cmd = self.actions[a]
+        if self.cfg.control == "accel":
+            accel_cmd, steer_cmd = accel_command(action), np.nan  # the tracker steers
+        else:
+            accel_cmd, steer_cmd = self.actions[_as_action(action, self.action_space.n)]
         total = dict.fromkeys(REWARD_TERMS, 0.0)
         red_tls: list[str] = []
         yellow_tls: list[str] = []
@@ -265,7 +271,7 @@ class SumoBEVEnv(gym.Env):
         before = self.ego
         ego_removed = False
         if not self._sumo_drives:
-            if self.cfg.control == "speed":
+            if self.cfg.control in TRACKED:
                 steer_cmd = pure_pursuit(e, before, self.route, self.events._seg)
             after = step_bicycle(e, before, accel_cmd, steer_cmd, self.dt)
             try:

@@ -13,7 +13,10 @@ loop passes as :class:`training.agents.base.LoopSettings`).
   replay (each frame once, next observation by index; its size is checked against
   ``replay_memory_gb`` before anything runs) and a CNN that learns from the TD loss; ``sac_ae``
   and ``curl`` use the same pixel replay with a discrete-SAC agent (training/agents/sac.py;
-  'epsilon' in the logs is then its temperature alpha).
+  'epsilon' in the logs is then its temperature alpha); ``sac_ae_continuous`` and ``curl_continuous``
+  with a continuous-SAC agent (training/agents/sac_continuous.py) on control 'accel', whose actions
+  are float32 vectors (the replay stores them so; random actions before ``learning_starts`` are
+  uniform in [-1, 1]).
 * Curriculum: background vehicles rise through ``curriculum`` stages (default 0 -> 10 ->
   50 -> 100). ``curriculum_mode='steps'``: a stage lasts ``steps`` agent steps.
   ``'success'``: a stage ends once the success rate over the last ``success_window``
@@ -50,12 +53,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 
 from sumo_bev.atomic import (check_output_dir, output_error, remove, remove_if_empty, replacing,
                              torch_load, torch_save as save_atomic, write_text)
-from sumo_bev.config import ConfigError, checker, from_dict, to_dict, write_yaml
+from sumo_bev.config import CONTROLS, ConfigError, checker, from_dict, to_dict, write_yaml
 from sumo_bev.csvio import CSVLog, read_csv
 from sumo_bev.distributed import EXECUTORS, check_executor
 
@@ -95,7 +99,9 @@ class TrainConfig:
     vae_dir: str = "runs/vae"
     """Folder of the VAEs by head set (see ``encoder``)."""
     control: str = "full"
-    """'full' (9 actions, the paper's learning curves) or 'speed' (3 actions + route tracker, the paper's tables)."""
+    """'full' (9 actions, the paper's learning curves), 'speed' (3 actions + route tracker, the paper's tables) or
+    'accel' (one continuous longitudinal command in [-1, 1] + route tracker: the continuous methods
+    sac_ae_continuous and curl_continuous, and only they)."""
     aggressive: float = 0.2
     """Share of aggressive background drivers."""
     hazard_scale: float | None = None
@@ -206,7 +212,12 @@ class TrainConfig:
         need = checker(where)
         need(self.method in known, "method", f"unknown method {self.method!r}: choose one of {', '.join(known)}")
         need(self.replay_memory_gb > 0, "replay_memory_gb", "must be > 0")
-        need(self.control in ("full", "speed"), "control", f"must be 'full' or 'speed', got {self.control!r}")
+        need(self.control in CONTROLS, "control", f"must be one of {', '.join(CONTROLS)}, got {self.control!r}")
+        m = known[self.method]
+        need(self.control in m.controls, "control",
+             f"method {self.method!r} acts in control {' or '.join(repr(c) for c in m.controls)}, got {self.control!r}"
+             + (" (a continuous-action agent)" if m.continuous else
+                " (a discrete-action agent: the continuous variants take 'accel')" if self.control == "accel" else ""))
         need(self.total_steps > 0 and self.num_envs >= 1, "total_steps/num_envs", "must be positive")
         need(isinstance(self.keep_snapshots, int) and self.keep_snapshots >= 0, "keep_snapshots", "must be an integer >= 0")
         need(0 < self.gamma <= 1, "gamma", "must be in (0, 1]")
@@ -274,6 +285,14 @@ class Curriculum:
 
     def load_state_dict(self, st):
         self.stage, self.stage_start, self.recent = int(st["stage"]), int(st["stage_start"]), list(st["recent"])
+
+
+def random_actions(rng: np.random.Generator, n: int, n_actions: int, action_dim: int) -> np.ndarray:
+    """The actions before learning_starts: uniform indices in [0, n_actions) (n,), or, for a continuous action
+    (``action_dim`` > 0), uniform commands in [-1, 1] (n, action_dim) float32."""
+    if action_dim:
+        return rng.uniform(-1.0, 1.0, (n, action_dim)).astype(np.float32)
+    return rng.integers(0, n_actions, n)
 
 
 def env_kwargs(cfg: TrainConfig, vehicles: int) -> dict:
@@ -367,9 +386,12 @@ def _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_c
                   "hazard_scale": cfg.hazard_scale, "env": dict(cfg.env), "affordances": list(cfg.affordances)}
     base_envs = make_vector_env(env_kwargs(cfg, cfg.curriculum[0].vehicles), cfg.num_envs, cfg.executor,
                                 cfg.ray_address, encode)  # 'ray': holds the Ray session until base_envs.close()
+    space = base_envs.single_action_space  # Discrete (an action index) or, for control 'accel', Box (a vector)
+    action_dim = int(np.prod(space.shape)) if isinstance(space, gym.spaces.Box) else 0
+    n_actions = 0 if action_dim else int(space.n)
     try:
         rep = method.representation.build(cfg, device, cfg.method, base_envs.single_observation_space)
-        replay_bytes = method.replay_bytes(rep, cfg)
+        replay_bytes = method.replay_bytes(rep, cfg, action_dim)
         if replay_bytes > cfg.replay_memory_gb * 2**30:
             raise ConfigError(f"buffer_size: a {method.replay.__name__} of {cfg.buffer_size} needs "
                               f"{replay_bytes / 2**30:.2f} GiB, above replay_memory_gb={cfg.replay_memory_gb}: "
@@ -380,9 +402,8 @@ def _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_c
     print(f"[train] {cfg.method}: replay {method.replay.__name__} of {cfg.buffer_size} needs {replay_bytes / 2**30:.3f} GiB "
           f"(limit replay_memory_gb={cfg.replay_memory_gb})", file=sys.stderr, flush=True)
     envs = base_envs if getattr(base_envs, "encodes", False) else method.representation.wrap(base_envs, rep)
-    n_actions = int(envs.single_action_space.n)
-    agent: Agent = method.make_agent(rep, n_actions, agent_cfg, cfg.loop_settings(), device)
-    buffer = method.make_replay(rep, cfg)
+    agent: Agent = method.make_agent(rep, action_dim or n_actions, agent_cfg, cfg.loop_settings(), device)
+    buffer = method.make_replay(rep, cfg, action_dim)
     try:
         write_yaml(cfg, out / "config.yaml")
     except OSError as e:
@@ -456,7 +477,8 @@ def _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_c
                      "episodes": episodes, "updates": agent.updates, "config": to_dict(cfg),
                      "rng": json.dumps(rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
                      **method.representation.policy_fields(rep), "method": cfg.method,
-                     "n_actions": n_actions, "control": cfg.control, "hidden": list(agent_cfg.hidden),
+                     "n_actions": n_actions, "action_dim": action_dim, "control": cfg.control,
+                     "hidden": list(agent_cfg.hidden),
                      "wall_s": wall_before + time.time() - t0, "starts": starts}, ck_path, "training checkpoint",
                     resume_hint())
         last_ck.update(step=step, time=time.time())
@@ -474,7 +496,7 @@ def _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_c
     def policy() -> dict:
         """policy.pt's payload: what evaluation needs to act greedily (training/policy_file.py)."""
         return policy_payload(agent.export(), to_dict(cfg), method.representation.policy_fields(rep), n_actions,
-                              cfg.method, cfg.control, step)
+                              cfg.method, cfg.control, step, action_dim)
 
     def learn() -> bool:
         """Whether this vector step takes a gradient step: past learning_starts with a batch in the replay (the
@@ -502,7 +524,8 @@ def _train(cfg, out, ck_path, resume, _stop_at_step, instrument, method, agent_c
         while step < stop:
             c0 = clock()
             eps = agent.exploration(step)
-            actions = agent.act(obs, rng, step) if step >= cfg.learning_starts else rng.integers(0, n_actions, n)
+            actions = agent.act(obs, rng, step) if step >= cfg.learning_starts else random_actions(rng, n, n_actions,
+                                                                                                   action_dim)
             c1 = clock()
             wait = start_step(envs, actions)
             t_update = 0.0

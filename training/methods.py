@@ -27,6 +27,7 @@ from .agents.curl import CURLAgent
 from .agents.dqn import DQNAgent
 from .agents.pixel_dqn import PixelDQNAgent
 from .agents.sac_ae import SACAEAgent
+from .agents.sac_continuous import CURLContinuousAgent, SACAEContinuousAgent
 from .replay import PixelReplay, ReplayBuffer
 from .representations import FrozenVAE, Pixels
 
@@ -41,6 +42,9 @@ class Method:
     """Replay class: ReplayBuffer (state vectors) or PixelReplay (uint8 frames, next by index)."""
     summary: str
     """One line for tables and the README."""
+    controls: tuple[str, ...] = ("full", "speed")
+    """The env control modes (sumo_bev.config.CONTROLS) its agent acts in: the discrete ones, or ('accel',) for a
+    continuous-action agent; a run with another ``control`` is refused at config validation."""
 
     @property
     def agent_config(self) -> type:
@@ -57,13 +61,19 @@ class Method:
         loop's settings ``run``."""
         return self.agent.from_config(rep.state_shape, n_actions, agent_cfg, run, device)
 
-    def make_replay(self, rep, cfg):
-        return self.replay.from_config(rep.state_shape, cfg)
+    @property
+    def continuous(self) -> bool:
+        """Whether its agent takes continuous actions (float vectors, control 'accel') rather than action indices."""
+        return "accel" in self.controls
 
-    def replay_bytes(self, rep, cfg) -> int:
+    def make_replay(self, rep, cfg, action_dim: int = 0):
+        """The run's replay; ``action_dim`` > 0: it stores float32 action vectors of that size (continuous)."""
+        return self.replay.from_config(rep.state_shape, cfg, action_dim)
+
+    def replay_bytes(self, rep, cfg, action_dim: int = 0) -> int:
         """Bytes the replay of ``cfg.buffer_size`` will take (checked against ``cfg.replay_memory_gb``)."""
         n_step = {"n_step": cfg.n_step} if getattr(cfg, "n_step", 1) > 1 else {}  # only state replays take n-step rows
-        return self.replay.nbytes_for(cfg.buffer_size, rep.state_shape, **n_step)
+        return self.replay.nbytes_for(cfg.buffer_size, rep.state_shape, action_dim=action_dim, **n_step)
 
 
 def _vae(name, heads, hazard, summary, plan=False, affordances=False):
@@ -88,6 +98,12 @@ METHODS: dict[str, Method] = {m.name: m for m in (
            "SAC-AE (Yarats et al. 2019): discrete SAC, encoder trained by the critic and a regularised auto-encoder"),
     Method("curl", Pixels(learned_by="critic loss + contrastive InfoNCE on random crops"), CURLAgent, PixelReplay,
            "CURL (Laskin et al. 2020): discrete SAC on random crops, encoder trained by the critic and InfoNCE"),
+    Method("sac_ae_continuous", Pixels(learned_by="critic loss + RAE reconstruction"), SACAEContinuousAgent,
+           PixelReplay, "SAC-AE as its authors run it: continuous SAC on control 'accel' (one longitudinal command), "
+           "encoder trained by the critic and a regularised auto-encoder", controls=("accel",)),
+    Method("curl_continuous", Pixels(learned_by="critic loss + contrastive InfoNCE on random crops"),
+           CURLContinuousAgent, PixelReplay, "CURL as its authors run it: continuous SAC on control 'accel' on random "
+           "crops, encoder trained by the critic and InfoNCE", controls=("accel",)),
 )}
 
 DEFAULT_METHOD = "ours"

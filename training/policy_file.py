@@ -13,8 +13,9 @@ copies one with its encoder path rewritten. A ``torch.save`` dict (read with ``w
 * the representation's fields (training/representations.py): ``encoder`` (the frozen VAE's checkpoint, ""
   for a pixel method; a relative path is also looked for above the policy file, :func:`find_encoder`),
   ``state_dim`` and, for pixels, ``obs_shape``;
-* ``n_actions``, ``method`` (a name of the registry, training/methods.py), ``control``, ``step`` (agent
-  steps trained), and ``exported_from`` in an exported copy.
+* ``n_actions``, ``action_dim`` (the size of a continuous action, control 'accel': then ``n_actions`` is 0; 0 or
+  absent, as in files written before it existed: discrete actions), ``method`` (a name of the registry,
+  training/methods.py), ``control``, ``step`` (agent steps trained), and ``exported_from`` in an exported copy.
 
 :func:`read_policy_file` also reads a trainer ``checkpoint.pt`` (its online network).
 """
@@ -29,11 +30,12 @@ from .methods import upgrade_config
 
 
 def policy_payload(export: dict, config: dict, representation: dict, n_actions: int, method: str, control: str,
-                   step: int) -> dict:
+                   step: int, action_dim: int = 0) -> dict:
     """policy.pt's dict: the agent's ``export()``, the run's ``config`` mapping, the representation's
-    ``policy_fields``, and the run's action count, method, control and agent steps."""
-    return {**export, "config": config, **representation, "n_actions": n_actions, "method": method,
-            "control": control, "step": step}
+    ``policy_fields``, and the run's action count (0 for a continuous action), action size (``action_dim``:
+    0 for discrete actions), method, control and agent steps."""
+    return {**export, "config": config, **representation, "n_actions": n_actions, "action_dim": action_dim,
+            "method": method, "control": control, "step": step}
 
 
 POLICY_FIX = ("run the training command again (with the same --out it rewrites policy.pt from an intact "
@@ -47,7 +49,7 @@ def write_policy(payload: dict, path) -> None:
 
 
 def read_policy_file(path) -> dict:
-    """policy.pt / checkpoint.pt of the trainer as a dict with keys q, method, control, n_actions, state_dim,
+    """policy.pt / checkpoint.pt of the trainer as a dict with keys q, method, control, n_actions, action_dim, state_dim,
     hidden, encoder, config (upgraded to the current form, :func:`training.methods.upgrade_config`) and
     ``export`` (what the agent's ``export()`` wrote: the payload its class loads). ``q`` is the greedy
     network's weights: the Q-network of a DQN method, encoder + actor of a SAC method.
@@ -71,7 +73,8 @@ def read_policy_file(path) -> dict:
         raise ValueError(f"{path}: not a policy written by training.train (missing keys: {', '.join(missing)})")
     hidden = list(ck.get("hidden", agent_cfg.get("hidden", [128, 64])))
     return {"q": ck["q"], "method": ck["method"], "control": ck.get("control", cfg.get("control", "full")),
-            "n_actions": int(ck["n_actions"]), "state_dim": int(ck["state_dim"]), "hidden": hidden,
+            "n_actions": int(ck["n_actions"]), "action_dim": int(ck.get("action_dim", 0)),
+            "state_dim": int(ck["state_dim"]), "hidden": hidden,
             "encoder": str(ck["encoder"]), "config": cfg,
             "export": {**{k: v for k, v in ck.items() if k not in ("agent", "config")}, "hidden": hidden}}
 

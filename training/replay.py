@@ -6,6 +6,8 @@ transition this step, ``env`` their indices, ``ended`` = terminated or truncated
 ``{"state", "action", "reward", "next_state", "terminated"}`` batches, say how many bytes a
 capacity costs (``nbytes_for``, checked against ``replay_memory_gb`` before anything is
 allocated) and save/load their contents (``state_dict`` -> ``replay.npz`` on resume).
+Actions are int64 indices for the discrete control modes; with ``action_dim`` > 0 (control
+'accel', the continuous methods) float32 vectors of that size.
 
 * :class:`ReplayBuffer`: a ring of (state, action, reward, next_state, terminated) rows; the
   states are the frozen representation's vectors (84 B each for ``ours``), so storing the
@@ -29,12 +31,37 @@ from __future__ import annotations
 import numpy as np
 
 
+def action_array(shape: tuple, action_dim: int) -> np.ndarray:
+    """Zeroed action storage: int64 ``shape`` for discrete actions (``action_dim`` 0), else float32
+    ``shape + (action_dim,)``."""
+    return np.zeros(shape, np.int64) if action_dim == 0 else np.zeros((*shape, int(action_dim)), np.float32)
+
+
+def action_bytes(action_dim: int) -> int:
+    """Bytes of one stored action: an int64 index, or ``action_dim`` float32 values."""
+    return 8 if action_dim == 0 else 4 * int(action_dim)
+
+
+def check_actions(saved, store: np.ndarray, lead: int) -> None:
+    """ValueError unless saved actions have the kind (index or vector) and size of this replay's (``lead``: the
+    leading index axes)."""
+    saved = np.asarray(saved)
+    if saved.shape[lead:] != store.shape[lead:] or (saved.dtype.kind == "f") != (store.dtype.kind == "f"):
+        raise ValueError(f"replay: the saved actions are {_action_kind(saved, lead)}, this replay stores "
+                         f"{_action_kind(store, lead)} (a replay of another control mode?)")
+
+
+def _action_kind(a: np.ndarray, lead: int) -> str:
+    return f"action vectors of size {a.shape[lead]}" if a.ndim > lead else "action indices"
+
+
 class ReplayBuffer:
     """Ring buffer of (state, action, reward, next_state, terminated); states are latent vectors, not images."""
 
     FIELDS = ("state", "action", "reward", "next_state", "terminated")
 
-    def __init__(self, capacity: int, state_dim: int, n_step: int = 1, gamma: float = 0.99):
+    def __init__(self, capacity: int, state_dim: int, n_step: int = 1, gamma: float = 0.99, action_dim: int = 0):
+        """``action_dim`` 0: int64 action indices (discrete); > 0: float32 action vectors of that size."""
         if int(n_step) < 1:
             raise ValueError(f"n_step must be >= 1, got {n_step!r}")
         self.capacity = int(capacity)
@@ -43,7 +70,7 @@ class ReplayBuffer:
         """Per environment: its newest decisions not yet folded into an n-step row."""
         self.data = {
             "state": np.zeros((capacity, state_dim), np.float32),
-            "action": np.zeros(capacity, np.int64),
+            "action": action_array((capacity,), action_dim),
             "reward": np.zeros(capacity, np.float32),
             "next_state": np.zeros((capacity, state_dim), np.float32),
             "terminated": np.zeros(capacity, np.bool_),
@@ -55,13 +82,14 @@ class ReplayBuffer:
         self.size = 0
 
     @classmethod
-    def from_config(cls, state_shape, cfg) -> "ReplayBuffer":
-        return cls(cfg.buffer_size, int(np.prod(state_shape)), getattr(cfg, "n_step", 1), cfg.gamma)
+    def from_config(cls, state_shape, cfg, action_dim: int = 0) -> "ReplayBuffer":
+        return cls(cfg.buffer_size, int(np.prod(state_shape)), getattr(cfg, "n_step", 1), cfg.gamma, action_dim)
 
     @staticmethod
-    def nbytes_for(capacity: int, state_shape, n_step: int = 1) -> int:
+    def nbytes_for(capacity: int, state_shape, n_step: int = 1, action_dim: int = 0) -> int:
         """Bytes of a buffer of ``capacity`` transitions of states of ``state_shape`` (+ the discount column when n-step)."""
-        return int(capacity) * (2 * 4 * int(np.prod(state_shape)) + 8 + 4 + 1 + (4 if n_step > 1 else 0))
+        return int(capacity) * (2 * 4 * int(np.prod(state_shape)) + action_bytes(action_dim) + 4 + 1
+                                + (4 if n_step > 1 else 0))
 
     def add(self, state, action, reward, next_state, terminated, env=None, ended=None):
         """Add a batch of transitions (first axis = transitions). With n_step > 1, ``env`` (which environment
@@ -107,6 +135,7 @@ class ReplayBuffer:
 
     def load_state_dict(self, st: dict):
         n = int(st["size"])
+        check_actions(st["action"], self.data["action"], 1)
         for k in self.FIELDS:
             self.data[k][:n] = st[k][:n]
         self.pos, self.size = int(st["pos"]), n
@@ -116,11 +145,13 @@ class PixelReplay:
     """uint8 observations stored once, next observation by index: one ring of frames per environment.
 
     ``capacity`` frames in all (``capacity // num_envs`` per environment). Slot arrays, shape
-    (num_envs, slots): ``action``, ``reward``, ``terminated`` of the transition that leaves the
+    (num_envs, slots): ``action`` ((num_envs, slots, action_dim) when continuous), ``reward``,
+    ``terminated`` of the transition that leaves the
     slot, and ``linked`` = the slot's next frame is the following slot (a sampleable transition).
     """
 
-    def __init__(self, capacity: int, obs_shape, num_envs: int = 1):
+    def __init__(self, capacity: int, obs_shape, num_envs: int = 1, action_dim: int = 0):
+        """``action_dim`` 0: int64 action indices (discrete); > 0: float32 action vectors of that size."""
         self.num_envs = int(num_envs)
         self.slots = int(capacity) // self.num_envs
         if self.slots < 2:
@@ -128,7 +159,7 @@ class PixelReplay:
         self.obs_shape = tuple(int(d) for d in obs_shape)
         shape = (self.num_envs, self.slots)
         self.frames = np.zeros(shape + self.obs_shape, np.uint8)
-        self.action = np.zeros(shape, np.int64)
+        self.action = action_array(shape, action_dim)
         self.reward = np.zeros(shape, np.float32)
         self.terminated = np.zeros(shape, np.bool_)
         self.linked = np.zeros(shape, np.bool_)
@@ -137,13 +168,13 @@ class PixelReplay:
         self.open = np.zeros(self.num_envs, np.bool_)    # the last written frame is the env's current observation
 
     @classmethod
-    def from_config(cls, obs_shape, cfg) -> "PixelReplay":
-        return cls(cfg.buffer_size, obs_shape, cfg.num_envs)
+    def from_config(cls, obs_shape, cfg, action_dim: int = 0) -> "PixelReplay":
+        return cls(cfg.buffer_size, obs_shape, cfg.num_envs, action_dim)
 
     @staticmethod
-    def nbytes_for(capacity: int, obs_shape) -> int:
+    def nbytes_for(capacity: int, obs_shape, action_dim: int = 0) -> int:
         """Bytes of ``capacity`` frames of ``obs_shape`` uint8 and their slot fields (action, reward, flags)."""
-        return int(capacity) * (int(np.prod(obs_shape)) + 8 + 4 + 1 + 1)
+        return int(capacity) * (int(np.prod(obs_shape)) + action_bytes(action_dim) + 4 + 1 + 1)
 
     @property
     def size(self) -> int:
@@ -193,6 +224,7 @@ class PixelReplay:
         if frames.shape[0] != self.num_envs or frames.shape[1] > self.slots or tuple(frames.shape[2:]) != self.obs_shape:
             raise ValueError(f"pixel replay: saved frames {frames.shape} do not fit this buffer "
                              f"({self.num_envs} envs x {self.slots} slots x {self.obs_shape})")
+        check_actions(st["action"], self.action, 2)
         m = frames.shape[1]
         self.frames[:, :m] = frames
         for k in ("action", "reward", "terminated", "linked"):

@@ -2,6 +2,8 @@
 
     python -m training.train --scenario intersection5 --method ours --control full --out runs/rl/NAME
     python -m training.train --config training/configs/cpu_speed.yaml --method sac_ae --steps 45000 --out runs/rl/X
+    python -m training.train --config training/configs/cpu_speed.yaml --method sac_ae_continuous --control accel \
+        --steps 45000 --out runs/rl/Z                    # continuous actions: the continuous methods need control accel
     python -m training.train --config training/configs/cpu_speed.yaml --num-envs 8 --executor ray \
         --ray-address HEAD:6379 --out runs/rl/Y          # the envs in Ray actors on a cluster
 

@@ -1,0 +1,307 @@
+"""Continuous soft actor-critic on BEV pixels, as SAC-AE's and CURL's authors run it: ``sac_ae_continuous``,
+``curl_continuous`` and their configs.
+
+The env's continuous speed control (``control='accel'``: one longitudinal command in [-1, 1], the route
+tracker steers; sumo_bev/env.py) lets SAC-AE and CURL act as in their papers, beside the discrete variants
+of training/agents/sac.py. The SAC core follows the reference code (SAC-AE: denisyarats/pytorch_sac_ae
+``sac_ae.py``; CURL: MishaLaskin/curl ``curl_sac.py``):
+
+* actor: encoder features (detached) -> MLP -> (μ, log σ); log σ = tanh, mapped affinely into
+  [``log_std_min``, ``log_std_max``] = [-10, 2]; a = tanh(μ + σ·ε), ε ~ N(0, 1), with the log-prob correction
+  log π(a|s) = log N(u; μ, σ) − Σ log(1 − a² + 1e-6); greedy = tanh(μ);
+* twin critics Q(z, a) on the concatenated [latent, action]; y = r + γ(1 − done)[min Q̄(s', a') − α log π(a'|s')]
+  with a' sampled from the actor on the online encoder's features of s' and Q̄ the target critic on the target
+  encoder's; the critic's loss trains the encoder;
+* actor loss E[α log π(a|s) − min Q(s, a)] (critic on detached features), α tuned towards the target entropy
+  −action_dim (Adam ``alpha_lr`` 1e-4, β₁ 0.5, α₀ = 0.1); actor and α every ``actor_update_freq`` (2) gradient
+  steps, targets (critic τ 0.01, encoder τ 0.05) every ``target_update_freq`` (2); Adam 1e-3.
+
+The rest keeps the discrete variants' conventions (training/agents/sac.py's docstring says why): the same
+:class:`~training.agents.sac.SACEncoder` shared by actor and critic, MLP heads 256-256 (authors: 1024), one
+frame, α in the env's reward units (the agent's temperature is α × ``reward_scale``), the loop's
+:class:`~training.agents.base.LoopSettings`, the update schedule and saving of :class:`~training.agents.sac.SACAgent`.
+The representation losses are those of the discrete variants, composed, not copied:
+:class:`SACAEContinuousAgent` takes SAC-AE's auto-encoder from :class:`~training.agents.sac_ae.SACAEAgent`,
+:class:`CURLContinuousAgent` CURL's crops, InfoNCE and momentum encoder from :class:`~training.agents.curl.CURLAgent`.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from sumo_bev.config import checker, from_dict
+
+from .base import AgentConfig, mlp
+from .curl import CURLAgent, CURLConfig
+from .pixel_dqn import CNNConfig
+from .sac import SACAgent, SACEncoder, soft_update
+from .sac_ae import SACAEAgent, SACAEConfig
+
+
+@dataclass
+class SACContinuousConfig(AgentConfig):
+    """Continuous SAC core of ``sac_ae_continuous`` and ``curl_continuous`` (the authors' values unless noted)."""
+
+    cnn: CNNConfig = field(default_factory=lambda: CNNConfig(features=50))
+    """Encoder: the discrete variants' (pixel_dqn's conv layers, linear -> ``features`` -> LayerNorm (-> tanh))."""
+    hidden: list[int] = field(default_factory=lambda: [256, 256])
+    """Hidden layers of the actor and of each critic head (authors: 1024, 1024)."""
+    actor_lr: float = 1e-3
+    """Adam learning rate of the actor."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the critics and of the encoder under the critic's loss."""
+    alpha_lr: float = 1e-4
+    """Adam learning rate of log α."""
+    alpha_beta: float = 0.5
+    """Adam β₁ of log α."""
+    init_alpha: float = 0.1
+    """Initial temperature α, in the env's reward units per decision (the agent's own is α × reward_scale)."""
+    log_std_min: float = -10.0
+    """Lower end of the actor's log σ (its tanh output is mapped affinely onto [log_std_min, log_std_max])."""
+    log_std_max: float = 2.0
+    """Upper end of the actor's log σ."""
+    critic_tau: float = 0.01
+    """Polyak rate of the target critics."""
+    encoder_tau: float = 0.05
+    """Polyak rate of the target (CURL: momentum) encoder."""
+    actor_update_freq: int = 2
+    """Gradient steps between actor and α updates."""
+    target_update_freq: int = 2
+    """Gradient steps between target updates."""
+
+    def validate(self, where=""):
+        need = checker(where)
+        need(all(v > 0 for v in (self.actor_lr, self.critic_lr, self.alpha_lr, self.init_alpha)),
+             "actor_lr/critic_lr/alpha_lr/init_alpha", "must be > 0")
+        need(0 <= self.alpha_beta < 1, "alpha_beta", "must be in [0, 1)")
+        need(self.log_std_min < self.log_std_max, "log_std_min/log_std_max", "need log_std_min < log_std_max")
+        need(0 < self.critic_tau <= 1 and 0 < self.encoder_tau <= 1, "critic_tau/encoder_tau", "must be in (0, 1]")
+        need(self.actor_update_freq >= 1 and self.target_update_freq >= 1, "actor_update_freq/target_update_freq",
+             "must be >= 1")
+        need(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden", "needs layers of width >= 1")
+
+
+@dataclass
+class SACAEContinuousConfig(SACContinuousConfig):
+    """Hyper-parameters of ``sac_ae_continuous``: the continuous SAC core and SAC-AE's auto-encoder."""
+
+    ae: SACAEConfig = field(default_factory=SACAEConfig)
+    """The auto-encoder (training/agents/sac_ae.py)."""
+
+
+@dataclass
+class CURLContinuousConfig(SACContinuousConfig):
+    """Hyper-parameters of ``curl_continuous``: the continuous SAC core and CURL's crops and contrastive loss."""
+
+    curl: CURLConfig = field(default_factory=CURLConfig)
+    """The crops and the contrastive loss (training/agents/curl.py)."""
+
+
+# --------------------------------------------------------------------------------------
+# networks
+# --------------------------------------------------------------------------------------
+
+
+class GaussianActor(nn.Module):
+    """latent (B, F) -> (B, 2·A): μ, then log σ squashed into [log_std_min, log_std_max] (tanh, affine map)."""
+
+    def __init__(self, features: int, hidden, action_dim: int, log_std_min: float, log_std_max: float):
+        super().__init__()
+        self.trunk = mlp(features, hidden, 2 * action_dim)
+        self.log_std_min, self.log_std_max = float(log_std_min), float(log_std_max)
+
+    def forward(self, z):
+        mu, log_std = self.trunk(z).chunk(2, dim=-1)
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (torch.tanh(log_std) + 1)
+        return torch.cat([mu, log_std], dim=-1)
+
+
+class TwinQAction(nn.Module):
+    """Two critic heads Q(z, a): [latent, action] -> one value each."""
+
+    def __init__(self, features: int, hidden, action_dim: int):
+        super().__init__()
+        self.q1 = mlp(features + action_dim, hidden, 1)
+        self.q2 = mlp(features + action_dim, hidden, 1)
+
+    def forward(self, z, a):
+        x = torch.cat([z, a], dim=-1)
+        return self.q1(x).squeeze(-1), self.q2(x).squeeze(-1)
+
+
+def squashed_sample(out: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Action a = tanh(μ + σ·noise) in [-1, 1] (B, A) and its log-density log π(a|s) (B,) from the actor's output
+    ``out`` = (μ, log σ) and standard-normal ``noise`` (B, A): the Gaussian's log-density at u = μ + σ·noise minus
+    Σ log(1 − a² + 1e-6) (the tanh's Jacobian, as the authors write it)."""
+    mu, log_std = out.chunk(2, dim=-1)
+    a = torch.tanh(mu + noise * log_std.exp())
+    logp = (-0.5 * noise.pow(2) - log_std).sum(-1) - 0.5 * math.log(2 * math.pi) * noise.shape[-1]
+    return a, logp - torch.log(F.relu(1 - a.pow(2)) + 1e-6).sum(-1)
+
+
+# --------------------------------------------------------------------------------------
+# the agent
+# --------------------------------------------------------------------------------------
+
+
+class SACContinuousAgent(SACAgent):
+    """Continuous SAC on BEV pixels (module docstring): the discrete agent's encoder, targets, α, update schedule,
+    variant hooks (``build_aux``, ``aux_step``, ``views``, ``make_policy``) and saving, with a squashed-Gaussian
+    actor and critics on [latent, action]. Fits :class:`training.agents.base.Agent`; actions are float32 (B, A)."""
+
+    config_class = SACContinuousConfig
+    """The ``agent:`` section of a run of this agent."""
+    n_actions = 0
+    """No discrete actions (the Agent protocol's count); the action is ``action_dim`` numbers in [-1, 1]."""
+
+    def __init__(self, obs_shape, action_dim: int, sac: SACContinuousConfig | None = None, gamma: float = 0.99,
+                 batch_size: int = 64, train_every: int = 1, reward_scale: float = 1.0,
+                 device: str | torch.device = "cpu"):
+        """``action_dim``: size of the env's Box action; ``reward_scale``: the factor the replay's rewards carry
+        (α is in the unscaled units, so the agent's temperature is α × reward_scale)."""
+        self.device = torch.device(device)
+        self.reward_scale = float(reward_scale)
+        self.obs_shape = tuple(int(d) for d in obs_shape)
+        self.action_dim, self.gamma = int(action_dim), float(gamma)
+        self.batch_size, self.train_every = int(batch_size), int(train_every)
+        self.sac = sac = sac or self.config_class()
+        self.input_shape = self.encoder_input_shape(self.obs_shape, sac)
+        self.encoder = SACEncoder(self.input_shape, sac.cnn, self.tanh).to(self.device)
+        f = self.encoder.features
+        self.actor = GaussianActor(f, sac.hidden, self.action_dim, sac.log_std_min, sac.log_std_max).to(self.device)
+        self.critic = TwinQAction(f, sac.hidden, self.action_dim).to(self.device)
+        self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.policy = self.make_policy(self.encoder, self.actor, sac)
+        self.log_alpha = torch.tensor(math.log(sac.init_alpha * self.reward_scale), device=self.device,
+                                      requires_grad=True)  # of the agent's α (scaled reward units)
+        self.target_entropy = -float(self.action_dim)
+        self.critic_opt = torch.optim.Adam([*self.encoder.parameters(), *self.critic.parameters()], lr=sac.critic_lr)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=sac.actor_lr)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=sac.alpha_lr, betas=(sac.alpha_beta, 0.999))
+        self.build_aux()
+        self.updates = 0
+        """Update opportunities so far (calls of ``update``)."""
+        self.gradient_steps = 0
+
+    # -- acting --------------------------------------------------------------------------
+    @torch.no_grad()
+    def actor_output(self, obs: np.ndarray) -> torch.Tensor:
+        """(μ, log σ) (B, 2·A) for a batch of uint8 observations (or one frame)."""
+        x = np.asarray(obs)
+        if x.ndim == len(self.obs_shape):
+            x = x[None]
+        return self.policy(self._obs(x))
+
+    def act(self, obs: np.ndarray, rng: np.random.Generator | None = None, step: int | None = None) -> np.ndarray:
+        """float32 actions (B, A) in [-1, 1]: greedy tanh(μ) (``step=None``), else a sample of the squashed
+        Gaussian (noise drawn with ``rng``)."""
+        out = self.actor_output(obs)
+        return self.greedy_action(out) if step is None else self.behaviour_action(out, rng, {})
+
+    @staticmethod
+    def greedy_action(out: torch.Tensor) -> np.ndarray:
+        """The greedy action tanh(μ) (B, A) float32 from the greedy network's output ``out`` = (μ, log σ)."""
+        mu, _ = out.float().chunk(2, dim=-1)
+        return torch.tanh(mu).cpu().numpy().astype(np.float32)
+
+    @staticmethod
+    def behaviour_action(out: torch.Tensor, rng: np.random.Generator, config: dict) -> np.ndarray:
+        """The behaviour policy of training, from the greedy network's output ``out`` = (μ, log σ): a sample
+        tanh(μ + σ·ε), ε standard normal drawn with ``rng``; float32 (B, A)."""
+        out = out.float()
+        noise = torch.as_tensor(rng.standard_normal((len(out), out.shape[1] // 2)), dtype=out.dtype, device=out.device)
+        return squashed_sample(out, noise)[0].cpu().numpy().astype(np.float32)
+
+    # -- learning -------------------------------------------------------------------------
+    def sample(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """An action of the actor on latents ``z`` and its log π (noise from torch's generator, as the authors)."""
+        out = self.actor(z)
+        return squashed_sample(out, torch.randn(len(out), self.action_dim, device=out.device, dtype=out.dtype))
+
+    def learn(self, batch: dict, rng: np.random.Generator) -> dict:
+        """One gradient step on a replay batch; returns its losses ('td_loss' = the critic's)."""
+        dev, sac, step = self.device, self.sac, self.gradient_steps
+        obs, nxt = self.views(batch, rng)
+        a = torch.as_tensor(batch["action"], device=dev, dtype=torch.float32).reshape(-1, self.action_dim)
+        r = torch.as_tensor(batch["reward"], device=dev, dtype=torch.float32)
+        done = torch.as_tensor(batch["terminated"], device=dev, dtype=torch.float32)
+        alpha = self.alpha.detach()
+        with torch.no_grad():  # soft value of s' at an action sampled from π, from the target critic
+            a2, logp2 = self.sample(self.encoder(nxt))
+            q1t, q2t = self.critic_target(self.encoder_target(nxt), a2)
+            y = r + self.gamma * (1.0 - done) * (torch.min(q1t, q2t) - alpha * logp2)
+        q1, q2 = self.critic(self.encoder(obs), a)
+        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        out = {"td_loss": float(critic_loss.detach()), "q_mean": float(q1.detach().mean())}
+        if step % sac.actor_update_freq == 0:
+            out.update(self.actor_step(obs))
+        if step % sac.target_update_freq == 0:
+            soft_update(self.critic, self.critic_target, sac.critic_tau)
+            soft_update(self.encoder, self.encoder_target, sac.encoder_tau)
+        out.update(self.aux_step(batch, obs, rng, step))
+        self.gradient_steps += 1
+        return out
+
+    def actor_step(self, obs: torch.Tensor) -> dict:
+        with torch.no_grad():  # the actor and the critic see the encoder's features detached
+            z = self.encoder(obs)
+        a, logp = self.sample(z)
+        q = torch.min(*self.critic(z, a))
+        actor_loss = (self.alpha.detach() * logp - q).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()  # (also fills the critic's gradients; the critic's step clears them first)
+        self.actor_opt.step()
+        alpha_loss = (self.alpha * (-logp.detach() - self.target_entropy)).mean()
+        self.alpha_opt.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.alpha_opt.step()
+        return {"actor_loss": float(actor_loss.detach()), "entropy": float(-logp.detach().mean()),
+                "alpha": float(self.alpha.detach()) / self.reward_scale}
+
+    # -- saving ---------------------------------------------------------------------------
+    def export(self) -> dict:
+        """policy.pt payload: the discrete agent's (greedy network = encoder + actor, input shape, config) with the
+        action size; the greedy action is tanh(μ) of the network's output (:meth:`greedy_action`)."""
+        return {**super().export(), "action_dim": self.action_dim}
+
+    @classmethod
+    def greedy_network(cls, payload: dict, state_dim: int, n_actions: int) -> nn.Module:
+        """The greedy network of an exported agent (uint8 BEV -> (μ, log σ)), for evaluation; ``n_actions`` is not
+        used (the size is the payload's ``action_dim``)."""
+        sac = from_dict(cls.config_class, dict(payload["sac"] or {}))
+        enc = SACEncoder(cls.encoder_input_shape(tuple(payload["obs_shape"]), sac), sac.cnn, cls.tanh)
+        actor = GaussianActor(enc.features, sac.hidden, int(payload["action_dim"]), sac.log_std_min, sac.log_std_max)
+        pol = cls.make_policy(enc, actor, sac)
+        pol.load_state_dict(payload["q"])
+        return pol
+
+
+# --------------------------------------------------------------------------------------
+# the variants: the continuous core + the discrete variants' representation losses
+# --------------------------------------------------------------------------------------
+
+
+class SACAEContinuousAgent(SACContinuousAgent, SACAEAgent):
+    """``sac_ae_continuous``: continuous SAC + SAC-AE's regularised auto-encoder (``build_aux``, ``aux_step`` of
+    :class:`~training.agents.sac_ae.SACAEAgent`)."""
+
+    config_class = SACAEContinuousConfig
+    """The ``agent:`` section of a run of this agent."""
+
+
+class CURLContinuousAgent(SACContinuousAgent, CURLAgent):
+    """``curl_continuous``: continuous SAC on random crops + CURL's bilinear InfoNCE with the momentum (target)
+    encoder (crops, views, policy and loss of :class:`~training.agents.curl.CURLAgent`)."""
+
+    config_class = CURLContinuousConfig
+    """The ``agent:`` section of a run of this agent."""
