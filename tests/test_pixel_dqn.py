@@ -42,8 +42,10 @@ def test_every_registered_agent_fits_the_agent_protocol():
     for m in METHODS.values():  # every registered agent, built as the trainer builds it
         shape = (21,) if m.representation.kind == "frozen_vae" else (11, 64, 64)
         agent_cfg = m.parse_agent(cfg.agent if m.name == cfg.method else {})
-        agent = m.agent.from_config(shape, 3, agent_cfg, cfg.loop_settings(), "cpu")
-        assert isinstance(agent, Agent) and agent.n_actions == 3, m.name
+        size = 1 if m.continuous else 3  # the action's size (Box) or the action count (Discrete), as the loop gives
+        agent = m.agent.from_config(shape, size, agent_cfg, cfg.loop_settings(), "cpu")
+        assert isinstance(agent, Agent) and agent.n_actions == (0 if m.continuous else 3), m.name
+        assert not m.continuous or agent.action_dim == 1, m.name
         assert hasattr(m.agent, "greedy_network") and m.agent_config is m.agent.config_class
         assert m.representation.kind in ("frozen_vae", "pixels") and m.summary
     assert {"ours", "dqn_cnn_e2e", "sac_ae", "curl"} <= set(METHODS)

@@ -43,7 +43,7 @@ def test_agent_settings_are_the_methods_agent_config_not_the_loops():
     assert not loop_fields & set(LEGACY_AGENT_KEYS) and "agent" in loop_fields
     assert set(LEGACY_AGENT_KEYS) == set(DQN_KEYS) | {"cnn", "sac"}
     for name, m in METHODS.items():
-        cfg = from_dict(TrainConfig, {"method": name})
+        cfg = from_dict(TrainConfig, {"method": name, "control": m.controls[0]})  # the continuous ones need 'accel'
         assert cfg.agent == to_dict(m.agent_config()), name  # resolved: every field of the method's agent config
     assert get("ours").agent_config is DQNAgentConfig and get("dqn_cnn_e2e").agent_config is PixelDQNAgentConfig
     with pytest.raises(ConfigError, match="agent.lr"):  # a DQN setting is not the SAC agent's
@@ -84,7 +84,7 @@ def test_every_shipped_config_file_loads_for_every_method():
     for f in files:
         flat = yaml.safe_load(f.read_text())
         for name, m in METHODS.items():
-            cfg = make_config(f, method=name)
+            cfg = make_config(f, method=name, control="accel" if m.continuous else None)
             default = to_dict(m.agent_config())
             if "lr" in default:
                 assert cfg.agent == {**default, "lr": flat["lr"]}, (f, name)
@@ -151,7 +151,7 @@ def test_a_checkpoint_with_an_old_flat_config_reads_as_its_agent(tmp_path):
 
 def test_registry_lists_methods_by_representation_in_table_order():
     assert names() == list(METHODS) and names()[0] == "ours"
-    assert names("pixels") == ["dqn_cnn_e2e", "sac_ae", "curl"]
+    assert names("pixels") == ["dqn_cnn_e2e", "sac_ae", "curl", "sac_ae_continuous", "curl_continuous"]
     assert set(names("frozen_vae")) | set(names("pixels")) == set(METHODS)
     with pytest.raises(ValueError, match="representation kind"):
         names("voxels")
