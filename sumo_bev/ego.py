@@ -13,10 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import CONTROLS, EgoConfig
+from .geometry import Polyline
 
 TRACKED = ("speed", "accel")
 """The control modes in which the route tracker (:func:`pure_pursuit`) steers."""
-from .geometry import Polyline
 
 
 @dataclass

@@ -206,14 +206,13 @@ class SACAgent:
         self.input_shape = self.encoder_input_shape(self.obs_shape, sac)
         self.encoder = SACEncoder(self.input_shape, sac.cnn, self.tanh).to(self.device)
         f = self.encoder.features
-        self.actor = mlp(f, sac.hidden, self.n_actions).to(self.device)
-        self.critic = TwinQ(f, sac.hidden, self.n_actions).to(self.device)
+        self.actor, self.critic = (m.to(self.device) for m in self.make_heads(f, sac))
         self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.policy = self.make_policy(self.encoder, self.actor, sac)
         self.log_alpha = torch.tensor(math.log(sac.init_alpha * self.reward_scale), device=self.device,
                                       requires_grad=True)  # of the agent's α (scaled reward units)
-        self.target_entropy = sac.target_entropy_ratio * math.log(self.n_actions)
+        self.target_entropy = self.entropy_target(sac)
         self.critic_opt = torch.optim.Adam([*self.encoder.parameters(), *self.critic.parameters()], lr=sac.critic_lr)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=sac.actor_lr)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=sac.alpha_lr, betas=(sac.alpha_beta, 0.999))
@@ -230,6 +229,15 @@ class SACAgent:
     @staticmethod
     def make_policy(encoder, actor, sac) -> SACPolicy:
         return SACPolicy(encoder, actor)
+
+    def make_heads(self, features: int, sac) -> tuple[nn.Module, nn.Module]:
+        """The actor (latent -> logits) and the twin critics (latent -> Q(s, ·)) on ``features``-d latents (the
+        continuous agent, training/agents/sac_continuous.py, has its own)."""
+        return mlp(features, sac.hidden, self.n_actions), TwinQ(features, sac.hidden, self.n_actions)
+
+    def entropy_target(self, sac) -> float:
+        """The target entropy H̄ = ``target_entropy_ratio`` · log(n_actions), in nats."""
+        return sac.target_entropy_ratio * math.log(self.n_actions)
 
     def build_aux(self) -> None:
         """The representation loss's modules and optimiser (none in plain SAC)."""

@@ -26,7 +26,6 @@ The representation losses are those of the discrete variants, composed, not copi
 """
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass, field
 
@@ -49,41 +48,44 @@ class SACContinuousConfig(AgentConfig):
     """Continuous SAC core of ``sac_ae_continuous`` and ``curl_continuous`` (the authors' values unless noted)."""
 
     cnn: CNNConfig = field(default_factory=lambda: CNNConfig(features=50))
-    """Encoder: the discrete variants' (pixel_dqn's conv layers, linear -> ``features`` -> LayerNorm (-> tanh))."""
+    """Encoder, as in the discrete variants: pixel_dqn's conv layers, linear -> ``features`` (authors: 50) ->
+    LayerNorm (-> tanh in sac_ae_continuous)."""
     hidden: list[int] = field(default_factory=lambda: [256, 256])
-    """Hidden layers of the actor and of each critic head (authors: 1024, 1024)."""
+    """Hidden layers of the actor's MLP and of each Q(z, a) head (authors: 1024, 1024)."""
     actor_lr: float = 1e-3
-    """Adam learning rate of the actor."""
+    """Adam learning rate of the Gaussian actor (authors: 1e-3)."""
     critic_lr: float = 1e-3
-    """Adam learning rate of the critics and of the encoder under the critic's loss."""
+    """Adam learning rate of the twin Q(z, a) and of the encoder under the critic's loss (authors: 1e-3)."""
     alpha_lr: float = 1e-4
-    """Adam learning rate of log α."""
+    """Adam learning rate of log α (authors: 1e-4)."""
     alpha_beta: float = 0.5
-    """Adam β₁ of log α."""
+    """Adam β₁ of log α (authors: 0.5)."""
     init_alpha: float = 0.1
-    """Initial temperature α, in the env's reward units per decision (the agent's own is α × reward_scale)."""
+    """Initial temperature α (authors: 0.1), in the env's reward units per decision: the agent's own is
+    α × reward_scale (training/agents/sac.py's docstring)."""
     log_std_min: float = -10.0
     """Lower end of the actor's log σ (its tanh output is mapped affinely onto [log_std_min, log_std_max])."""
     log_std_max: float = 2.0
     """Upper end of the actor's log σ."""
     critic_tau: float = 0.01
-    """Polyak rate of the target critics."""
+    """Polyak rate of the target Q(z, a) heads, per target update (authors: 0.01)."""
     encoder_tau: float = 0.05
-    """Polyak rate of the target (CURL: momentum) encoder."""
+    """Polyak rate of the target encoder (CURL's momentum encoder), per target update (authors: 0.05)."""
     actor_update_freq: int = 2
-    """Gradient steps between actor and α updates."""
+    """Gradient steps per actor and α update (authors: 2)."""
     target_update_freq: int = 2
-    """Gradient steps between target updates."""
+    """Gradient steps per target update (authors: 2)."""
 
     def validate(self, where=""):
         need = checker(where)
-        need(all(v > 0 for v in (self.actor_lr, self.critic_lr, self.alpha_lr, self.init_alpha)),
-             "actor_lr/critic_lr/alpha_lr/init_alpha", "must be > 0")
+        for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):
+            need(getattr(self, name) > 0, name, "must be > 0")
         need(0 <= self.alpha_beta < 1, "alpha_beta", "must be in [0, 1)")
-        need(self.log_std_min < self.log_std_max, "log_std_min/log_std_max", "need log_std_min < log_std_max")
-        need(0 < self.critic_tau <= 1 and 0 < self.encoder_tau <= 1, "critic_tau/encoder_tau", "must be in (0, 1]")
-        need(self.actor_update_freq >= 1 and self.target_update_freq >= 1, "actor_update_freq/target_update_freq",
-             "must be >= 1")
+        need(self.log_std_min < self.log_std_max, "log_std_min", f"must be below log_std_max ({self.log_std_max})")
+        for name in ("critic_tau", "encoder_tau"):
+            need(0 < getattr(self, name) <= 1, name, "must be in (0, 1]")
+        for name in ("actor_update_freq", "target_update_freq"):
+            need(getattr(self, name) >= 1, name, "must be >= 1")
         need(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden", "needs layers of width >= 1")
 
 
@@ -151,44 +153,32 @@ def squashed_sample(out: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tenso
 
 
 class SACContinuousAgent(SACAgent):
-    """Continuous SAC on BEV pixels (module docstring): the discrete agent's encoder, targets, α, update schedule,
-    variant hooks (``build_aux``, ``aux_step``, ``views``, ``make_policy``) and saving, with a squashed-Gaussian
-    actor and critics on [latent, action]. Fits :class:`training.agents.base.Agent`; actions are float32 (B, A)."""
+    """Continuous SAC on BEV pixels (module docstring): the discrete agent's construction, encoder, targets, α,
+    update schedule, variant hooks (``build_aux``, ``aux_step``, ``views``, ``make_policy``) and saving, with a
+    squashed-Gaussian actor and critics on [latent, action] (``make_heads``). Fits
+    :class:`training.agents.base.Agent`: ``n_actions`` is 0 (no discrete actions), actions are float32 (B, A) in
+    [-1, 1], A = ``action_dim``."""
 
     config_class = SACContinuousConfig
     """The ``agent:`` section of a run of this agent."""
-    n_actions = 0
-    """No discrete actions (the Agent protocol's count); the action is ``action_dim`` numbers in [-1, 1]."""
 
     def __init__(self, obs_shape, action_dim: int, sac: SACContinuousConfig | None = None, gamma: float = 0.99,
                  batch_size: int = 64, train_every: int = 1, reward_scale: float = 1.0,
                  device: str | torch.device = "cpu"):
-        """``action_dim``: size of the env's Box action; ``reward_scale``: the factor the replay's rewards carry
-        (α is in the unscaled units, so the agent's temperature is α × reward_scale)."""
-        self.device = torch.device(device)
-        self.reward_scale = float(reward_scale)
-        self.obs_shape = tuple(int(d) for d in obs_shape)
-        self.action_dim, self.gamma = int(action_dim), float(gamma)
-        self.batch_size, self.train_every = int(batch_size), int(train_every)
-        self.sac = sac = sac or self.config_class()
-        self.input_shape = self.encoder_input_shape(self.obs_shape, sac)
-        self.encoder = SACEncoder(self.input_shape, sac.cnn, self.tanh).to(self.device)
-        f = self.encoder.features
-        self.actor = GaussianActor(f, sac.hidden, self.action_dim, sac.log_std_min, sac.log_std_max).to(self.device)
-        self.critic = TwinQAction(f, sac.hidden, self.action_dim).to(self.device)
-        self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.policy = self.make_policy(self.encoder, self.actor, sac)
-        self.log_alpha = torch.tensor(math.log(sac.init_alpha * self.reward_scale), device=self.device,
-                                      requires_grad=True)  # of the agent's α (scaled reward units)
-        self.target_entropy = -float(self.action_dim)
-        self.critic_opt = torch.optim.Adam([*self.encoder.parameters(), *self.critic.parameters()], lr=sac.critic_lr)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=sac.actor_lr)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=sac.alpha_lr, betas=(sac.alpha_beta, 0.999))
-        self.build_aux()
-        self.updates = 0
-        """Update opportunities so far (calls of ``update``)."""
-        self.gradient_steps = 0
+        """``action_dim``: size of the env's Box action; the rest as :class:`~training.agents.sac.SACAgent`'s (α in the
+        unscaled reward units: the agent's temperature is α × ``reward_scale``)."""
+        self.action_dim = int(action_dim)
+        super().__init__(obs_shape, 0, sac, gamma=gamma, batch_size=batch_size, train_every=train_every,
+                         reward_scale=reward_scale, device=device)
+
+    def make_heads(self, features: int, sac: SACContinuousConfig) -> tuple[nn.Module, nn.Module]:
+        """The squashed-Gaussian actor (latent -> (μ, log σ)) and the twin critics Q(z, a)."""
+        return (GaussianActor(features, sac.hidden, self.action_dim, sac.log_std_min, sac.log_std_max),
+                TwinQAction(features, sac.hidden, self.action_dim))
+
+    def entropy_target(self, sac) -> float:
+        """The authors' target entropy −action_dim (nats)."""
+        return -float(self.action_dim)
 
     # -- acting --------------------------------------------------------------------------
     @torch.no_grad()
