@@ -292,7 +292,9 @@ def test_rule_driver_under_accel_drives_as_under_speed():
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("method", list(AGENTS))
 def test_continuous_methods_train_resume_and_evaluation_drives_them(method, tmp_path):
-    from evaluation.episodes import run_episode
+    import csv
+
+    from evaluation.episodes import evaluate
     from evaluation.policies import BEHAVIOUR_SEED, LearnedPolicy, load_policy
 
     cfg = TrainConfig(scenario="roundabout", method=method, control="accel", total_steps=300, num_envs=1,
@@ -319,14 +321,12 @@ def test_continuous_methods_train_resume_and_evaluation_drives_them(method, tmp_
     assert np.array_equal(pb.act(obs), agent.act(obs, np.random.default_rng([5, BEHAVIOUR_SEED]), step=0))
     with pytest.raises(ValueError, match="trained with control 'accel'"):
         load_policy(out / "policy.pt", control="speed")
-    env = sumo_bev.make("roundabout", vehicles=5, control="accel", sim={**SIM, "episode_length_s": 5.0})
-    try:
-        row = run_episode(env, pi, seed=2**30 + 1, vehicles=5, aggressive=0.2)
-    finally:
-        env.close()
-    assert row["steps"] >= 1 and row["length_s"] > 0
-    import csv
-
+    ev_out = tmp_path / "eval"
+    res = evaluate([str(out / "policy.pt"), "always_accelerate"], ev_out, scenario="roundabout", vehicles=[5], runs=1,
+                   episodes=1, env={"sim": {**SIM, "episode_length_s": 5.0}}, record=1, progress=False)
+    assert res["control"] == "accel" and res["episodes_run"] == 2 and res["gifs"]  # the recorder captions commands
+    rows = list(csv.DictReader((ev_out / "episodes.csv").open()))
+    assert len(rows) == 2 and all(int(r["steps"]) >= 1 for r in rows)
     rows = list(csv.DictReader((out / "train.csv").open()))
     assert any(int(r["step"]) > 100 and math.isfinite(float(r["td_loss"])) for r in rows)
     assert all(0 < float(r["epsilon"]) < 10 for r in rows)  # the temperature alpha, logged as 'epsilon'

@@ -58,9 +58,12 @@ class Agent(Protocol):
     """
 
     n_actions: int
+    """Discrete actions the agent chooses among; 0 for a continuous-action agent (control 'accel', whose actions are
+    float32 vectors of its ``action_dim``)."""
 
     def act(self, obs: np.ndarray, rng: np.random.Generator | None = None, step: int | None = None) -> np.ndarray:
-        """Actions (B,) for a batch; ``step`` = agent steps so far: explore as the agent's schedule says at that
+        """Actions for a batch: int64 indices (B,), or float32 vectors (B, action_dim) in [-1, 1] for a
+        continuous-action agent; ``step`` = agent steps so far: explore as the agent's schedule says at that
         step (needs ``rng``); ``step=None``: greedy."""
 
     def exploration(self, step: int) -> float:
@@ -84,8 +87,8 @@ class Agent(Protocol):
 
     @staticmethod
     def behaviour_action(out: torch.Tensor, rng: np.random.Generator, config: dict) -> np.ndarray:
-        """Actions (B,) of the training-time behaviour policy at the end of training, from the exported greedy
-        network's output ``out`` (B, A) and the run's config (evaluation's ``--act behaviour``)."""
+        """Actions (as ``act`` gives them) of the training-time behaviour policy at the end of training, from the
+        exported greedy network's output ``out`` (B, ·) and the run's config (evaluation's ``--act behaviour``)."""
 
 
 def epsilon_greedy(actions: np.ndarray, epsilon: float, n_actions: int, rng: np.random.Generator) -> np.ndarray:
