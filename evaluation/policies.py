@@ -11,8 +11,8 @@ the actor's probabilities for the discrete-SAC methods ``sac_ae`` and ``curl``, 
 actor for the continuous-SAC methods ``sac_ae_continuous`` and ``curl_continuous``. With
 ``act="behaviour"`` a trained policy acts as its agent did at the end of training instead
 (epsilon-greedy with the run's ``eps_end`` for the DQN methods, a sample of the actor's
-probabilities or of its squashed Gaussian for the SAC methods), drawing from a generator seeded by the episode seed: a
-diagnostic of the gap between training and greedy evaluation, not the tables' protocol.
+probabilities or of its squashed Gaussian for the SAC methods), drawing from a generator seeded
+by the episode seed: a diagnostic of the gap between training and greedy evaluation, not the tables' protocol.
 
     from evaluation.policies import load_policy
     pi = load_policy("runs/rl/intersection5/ours/seed0/policy.pt")      # trained (DQN)
@@ -309,7 +309,8 @@ def load_policy(spec, control: str | None = None, label: str | None = None, enco
         return ScriptedPolicy(name, control or "speed", ego, label)
     pol = load_learned(s, label, encoder, device, act)
     if control is not None and control != pol.control:
-        raise ValueError(f"{s}: the policy was trained with control {pol.control!r} ({pol.n_actions} actions), "
+        acts = "a continuous command" if pol.action_dim else f"{pol.n_actions} actions"
+        raise ValueError(f"{s}: the policy was trained with control {pol.control!r} ({acts}), "
                          f"not {control!r}: evaluate it with --control {pol.control}")
     if pol.action_dim:
         if pol.action_dim != 1:

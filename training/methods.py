@@ -58,7 +58,7 @@ class Method:
 
     def make_agent(self, rep, n_actions: int, agent_cfg, run: LoopSettings, device) -> Agent:
         """The agent of a run on the representation ``rep``: its config ``agent_cfg`` (:meth:`parse_agent`) and the
-        loop's settings ``run``."""
+        loop's settings ``run``; ``n_actions``: the env's action count, or for a continuous agent its action size."""
         return self.agent.from_config(rep.state_shape, n_actions, agent_cfg, run, device)
 
     @property

@@ -49,8 +49,8 @@ def write_policy(payload: dict, path) -> None:
 
 
 def read_policy_file(path) -> dict:
-    """policy.pt / checkpoint.pt of the trainer as a dict with keys q, method, control, n_actions, action_dim, state_dim,
-    hidden, encoder, config (upgraded to the current form, :func:`training.methods.upgrade_config`) and
+    """policy.pt / checkpoint.pt of the trainer as a dict with keys q, method, control, n_actions, action_dim,
+    state_dim, hidden, encoder, config (upgraded to the current form, :func:`training.methods.upgrade_config`) and
     ``export`` (what the agent's ``export()`` wrote: the payload its class loads). ``q`` is the greedy
     network's weights: the Q-network of a DQN method, encoder + actor of a SAC method.
     FileNotFoundError / ValueError with the file's name."""
