@@ -123,8 +123,13 @@ class SACConfig(AgentConfig):
         need(self.actor_update_freq >= 1 and self.target_update_freq >= 1, "actor_update_freq/target_update_freq",
              "must be >= 1")
         need(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden", "needs layers of width >= 1")
-        need(self.target_q in ("min", "mean"), "target_q", f"must be 'min' or 'mean', got {self.target_q!r}")
-        need(self.critic_loss in ("mse", "huber"), "critic_loss", f"must be 'mse' or 'huber', got {self.critic_loss!r}")
+        check_critic_options(need, self)
+
+
+def check_critic_options(need, cfg) -> None:
+    """The critic options every SAC config has (``target_q``, ``critic_loss``), checked with ``need``."""
+    need(cfg.target_q in ("min", "mean"), "target_q", f"must be 'min' or 'mean', got {cfg.target_q!r}")
+    need(cfg.critic_loss in ("mse", "huber"), "critic_loss", f"must be 'mse' or 'huber', got {cfg.critic_loss!r}")
 
 
 # --------------------------------------------------------------------------------------
@@ -317,21 +322,14 @@ class SACAgent:
         Each view is scaled to float once (:func:`pixels_in`) for all its encoder passes, and the online encoder's
         latent of ``obs`` after the critic's step is computed once: the actor (detached) and the representation loss
         (with its gradient) both read it, as nothing between them changes the online encoder."""
-        dev, sac, step = self.device, self.sac, self.gradient_steps
+        sac, step = self.sac, self.gradient_steps
         obs, nxt = self.views(batch, rng)
         obs_f, nxt_f = pixels_in(obs), pixels_in(nxt)
-        a = torch.as_tensor(batch["action"], device=dev).long()
-        r = torch.as_tensor(batch["reward"], device=dev, dtype=torch.float32)
-        done = torch.as_tensor(batch["terminated"], device=dev, dtype=torch.float32)
-        alpha = self.alpha.detach()
+        r = torch.as_tensor(batch["reward"], device=self.device, dtype=torch.float32)
+        done = torch.as_tensor(batch["terminated"], device=self.device, dtype=torch.float32)
         with torch.no_grad():  # soft value of s' under π, from the target critic
-            logp2 = torch.log_softmax(self.actor(self.encoder.embed(nxt_f)), dim=1)
-            q1t, q2t = self.critic_target(self.encoder_target.embed(nxt_f))
-            qt = torch.min(q1t, q2t) if sac.target_q == "min" else 0.5 * (q1t + q2t)
-            v2 = (logp2.exp() * (qt - alpha * logp2)).sum(1)
-            y = r + self.gamma * (1.0 - done) * v2
-        q1, q2 = self.critic(self.encoder.embed(obs_f))
-        q1a, q2a = q1.gather(1, a[:, None]).squeeze(1), q2.gather(1, a[:, None]).squeeze(1)
+            y = r + self.gamma * (1.0 - done) * self.soft_value(nxt_f)
+        q1a, q2a = self.critic_values(obs_f, batch["action"])
         loss = F.mse_loss if sac.critic_loss == "mse" else F.smooth_l1_loss
         critic_loss = loss(q1a, y) + loss(q2a, y)
         self.critic_opt.zero_grad(set_to_none=True)
@@ -353,6 +351,22 @@ class SACAgent:
             out.update(self.aux_step(batch, obs, z, rng))
         self.gradient_steps += 1
         return out
+
+    def twin_target(self, q1t: torch.Tensor, q2t: torch.Tensor) -> torch.Tensor:
+        """The target critics' value from their two heads, as ``target_q`` says (min or mean)."""
+        return torch.min(q1t, q2t) if self.sac.target_q == "min" else 0.5 * (q1t + q2t)
+
+    def soft_value(self, nxt_f: torch.Tensor) -> torch.Tensor:
+        """V(s') (B,) of scaled next frames: the expectation under π of the target critics' value − α log π."""
+        logp2 = torch.log_softmax(self.actor(self.encoder.embed(nxt_f)), dim=1)
+        qt = self.twin_target(*self.critic_target(self.encoder_target.embed(nxt_f)))
+        return (logp2.exp() * (qt - self.alpha.detach() * logp2)).sum(1)
+
+    def critic_values(self, obs_f: torch.Tensor, action) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both critics' Q(s, a) (B,) of scaled frames at the replay's actions, with their gradient."""
+        a = torch.as_tensor(action, device=self.device).long()[:, None]
+        q1, q2 = self.critic(self.encoder.embed(obs_f))
+        return q1.gather(1, a).squeeze(1), q2.gather(1, a).squeeze(1)
 
     def actor_step(self, z: torch.Tensor) -> dict:
         """The actor's and α's step on the (detached) latent ``z`` of the batch; Q is a fixed target here."""

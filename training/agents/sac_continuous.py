@@ -39,7 +39,7 @@ from sumo_bev.config import checker, from_dict
 from .base import AgentConfig, mlp
 from .curl import CURLAgent, CURLConfig
 from .pixel_dqn import CNNConfig
-from .sac import SACAgent, SACEncoder, soft_update
+from .sac import SACAgent, SACEncoder, check_critic_options
 from .sac_ae import SACAEAgent, SACAEConfig
 
 
@@ -75,6 +75,10 @@ class SACContinuousConfig(AgentConfig):
     """Gradient steps per actor and α update (authors: 2)."""
     target_update_freq: int = 2
     """Gradient steps per target update (authors: 2)."""
+    target_q: str = "min"
+    """The twin target critics' value: ``min`` (SAC's clipped double Q) or ``mean`` (as the discrete variants')."""
+    critic_loss: str = "mse"
+    """The critics' regression loss: ``mse`` (SAC) or ``huber`` (as the discrete variants')."""
 
     def validate(self, where=""):
         need = checker(where)
@@ -87,6 +91,7 @@ class SACContinuousConfig(AgentConfig):
         for name in ("actor_update_freq", "target_update_freq"):
             need(getattr(self, name) >= 1, name, "must be >= 1")
         need(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden", "needs layers of width >= 1")
+        check_critic_options(need, self)
 
 
 @dataclass
@@ -215,36 +220,19 @@ class SACContinuousAgent(SACAgent):
         out = self.actor(z)
         return squashed_sample(out, torch.randn(len(out), self.action_dim, device=out.device, dtype=out.dtype))
 
-    def learn(self, batch: dict, rng: np.random.Generator) -> dict:
-        """One gradient step on a replay batch; returns its losses ('td_loss' = the critic's)."""
-        dev, sac, step = self.device, self.sac, self.gradient_steps
-        obs, nxt = self.views(batch, rng)
-        a = torch.as_tensor(batch["action"], device=dev, dtype=torch.float32).reshape(-1, self.action_dim)
-        r = torch.as_tensor(batch["reward"], device=dev, dtype=torch.float32)
-        done = torch.as_tensor(batch["terminated"], device=dev, dtype=torch.float32)
-        alpha = self.alpha.detach()
-        with torch.no_grad():  # soft value of s' at an action sampled from π, from the target critic
-            a2, logp2 = self.sample(self.encoder(nxt))
-            q1t, q2t = self.critic_target(self.encoder_target(nxt), a2)
-            y = r + self.gamma * (1.0 - done) * (torch.min(q1t, q2t) - alpha * logp2)
-        q1, q2 = self.critic(self.encoder(obs), a)
-        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
-        out = {"td_loss": float(critic_loss.detach()), "q_mean": float(q1.detach().mean())}
-        if step % sac.actor_update_freq == 0:
-            out.update(self.actor_step(obs))
-        if step % sac.target_update_freq == 0:
-            soft_update(self.critic, self.critic_target, sac.critic_tau)
-            soft_update(self.encoder, self.encoder_target, sac.encoder_tau)
-        out.update(self.aux_step(batch, obs, rng, step))
-        self.gradient_steps += 1
-        return out
+    def soft_value(self, nxt_f: torch.Tensor) -> torch.Tensor:
+        """V(s') (B,) of scaled next frames at an action sampled from π on the online encoder's features: the target
+        critics' value (``target_q``) − α log π."""
+        a2, logp2 = self.sample(self.encoder.embed(nxt_f))
+        return self.twin_target(*self.critic_target(self.encoder_target.embed(nxt_f), a2)) - self.alpha.detach() * logp2
 
-    def actor_step(self, obs: torch.Tensor) -> dict:
-        with torch.no_grad():  # the actor and the critic see the encoder's features detached
-            z = self.encoder(obs)
+    def critic_values(self, obs_f: torch.Tensor, action) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both critics' Q(s, a) (B,) of scaled frames at the replay's float actions, with their gradient."""
+        a = torch.as_tensor(action, device=self.device, dtype=torch.float32).reshape(-1, self.action_dim)
+        return self.critic(self.encoder.embed(obs_f), a)
+
+    def actor_step(self, z: torch.Tensor) -> dict:
+        """The actor's and α's step on the (detached) latent ``z``; the critic sees it detached too."""
         a, logp = self.sample(z)
         q = torch.min(*self.critic(z, a))
         actor_loss = (self.alpha.detach() * logp - q).mean()
