@@ -14,14 +14,18 @@ import time
 
 import numpy as np
 
-AGENTS = ("dqn_cnn_e2e", "sac_ae", "curl")
-"""The pixel methods of the registry timed here (training/methods.py)."""
+AGENTS = ("dqn_cnn_e2e", "sac_ae", "curl", "sac_ae_continuous", "curl_continuous")
+"""The pixel methods of the registry timed here (training/methods.py); the continuous ones learn from float
+actions (control 'accel', one command)."""
 
 
-def _batch(shape, batch_size: int, n_actions: int, rng: np.random.Generator) -> dict:
+def _batch(shape, batch_size: int, n_actions: int, rng: np.random.Generator, continuous: bool = False) -> dict:
+    """A replay-shaped batch of random uint8 frames; int actions, or float commands (B, 1) in [-1, 1]."""
+    action = (rng.uniform(-1, 1, (batch_size, 1)).astype(np.float32) if continuous
+              else rng.integers(0, n_actions, batch_size).astype(np.int64))
     return {"state": rng.integers(0, 256, (batch_size, *shape), dtype=np.uint8),
             "next_state": rng.integers(0, 256, (batch_size, *shape), dtype=np.uint8),
-            "action": rng.integers(0, n_actions, batch_size).astype(np.int64),
+            "action": action,
             "reward": rng.normal(0, 0.01, batch_size).astype(np.float32),
             "terminated": rng.random(batch_size) < 0.01}
 
@@ -59,7 +63,7 @@ def _agent(method: str, shape, n_actions: int, batch_size: int):
     m = methods.get(method)
     cfg = m.agent.config_class()
     run = LoopSettings(gamma=0.97, batch_size=batch_size, reward_scale=0.01)
-    return m.agent.from_config(shape, n_actions, cfg, run, "cpu")
+    return m.agent.from_config(shape, 1 if m.continuous else n_actions, cfg, run, "cpu")
 
 
 def measure(batch_sizes=(32, 64), rounds: int = 7, threads: int = 1, shape=(11, 64, 64), n_actions: int = 3) -> dict:
@@ -72,16 +76,17 @@ def measure(batch_sizes=(32, 64), rounds: int = 7, threads: int = 1, shape=(11, 
         out = {}
         for b in batch_sizes:
             rng = np.random.default_rng(0)
-            batch = _batch(shape, b, n_actions, rng)
+            batches = {False: _batch(shape, b, n_actions, rng), True: _batch(shape, b, n_actions, rng, True)}
             learners = {"nature_dqn": NatureDQNUpdate(shape, n_actions)}
             learners.update({m: _agent(m, shape, n_actions, b) for m in AGENTS})
+            batch = {k: batches[_continuous(k)] for k in learners}
             for name, ag in learners.items():  # warm-up: first calls allocate and pick kernels
-                _learn(name, ag, batch, rng)
+                _learn(name, ag, batch[name], rng)
             times = {k: [] for k in learners}
             for _ in range(rounds):
                 for name, ag in learners.items():
                     t = time.perf_counter()
-                    _learn(name, ag, batch, rng)
+                    _learn(name, ag, batch[name], rng)
                     times[name].append(time.perf_counter() - t)
             ms = {k: 1000 * statistics.median(v) for k, v in times.items()}
             out[f"batch{b}"] = {"ms": {k: round(v, 2) for k, v in ms.items()},
@@ -93,6 +98,14 @@ def measure(batch_sizes=(32, 64), rounds: int = 7, threads: int = 1, shape=(11, 
         return out
     finally:
         torch.set_num_threads(old)
+
+
+def _continuous(name: str) -> bool:
+    if name == "nature_dqn":
+        return False
+    from training import methods
+
+    return methods.get(name).continuous
 
 
 def _learn(name: str, agent, batch: dict, rng) -> None:
