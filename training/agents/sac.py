@@ -63,11 +63,13 @@ VARIANT_SECTIONS = ("ae", "curl")
 
 
 @dataclass
-class SACConfig(AgentConfig):
-    """Discrete SAC core of SAC-AE and CURL; their configs (training/agents/sac_ae.py, curl.py) add their part."""
+class SACCoreConfig(AgentConfig):
+    """What the discrete (:class:`SACConfig`) and the continuous (training/agents/sac_continuous.py) SAC configs
+    share: the encoder, the heads, the optimisers, α and the targets (SAC-AE's and CURL's values unless noted)."""
 
     cnn: CNNConfig = field(default_factory=lambda: CNNConfig(features=50))
-    """Encoder: pixel_dqn's conv layers, then linear -> ``features`` (SAC-AE/CURL: 50) -> LayerNorm (-> tanh in sac_ae)."""
+    """Encoder: pixel_dqn's conv layers, then linear -> ``features`` (SAC-AE/CURL: 50) -> LayerNorm (-> tanh in the
+    SAC-AE variants)."""
     hidden: list[int] = field(default_factory=lambda: [256, 256])
     """Hidden layers of the actor and of each critic head (SAC-AE: 1024, 1024)."""
     actor_lr: float = 1e-3
@@ -81,22 +83,45 @@ class SACConfig(AgentConfig):
     init_alpha: float = 0.1
     """Initial temperature α, in the env's reward units per decision (the agent's own is α × reward_scale;
     module docstring)."""
-    target_entropy_ratio: float = 0.5
-    """Target entropy = ratio · log(n_actions) (Christodoulou: 0.98, too close to uniform for 3 actions; see the
-    module docstring)."""
     critic_tau: float = 0.01
-    """Polyak rate of the target critic heads."""
+    """Polyak rate of the target critic heads, per target update."""
     encoder_tau: float = 0.05
-    """Polyak rate of the target (CURL: momentum) encoder."""
+    """Polyak rate of the target (CURL: momentum) encoder, per target update."""
     actor_update_freq: int = 2
     """Gradient steps between actor and α updates."""
+    target_update_freq: int = 2
+    """Gradient steps between target updates."""
     target_q: str = "min"
     """How the twin target critics make the soft value of s': ``min`` (SAC's clipped double Q) or ``mean`` (their
     average: no pessimistic bias on actions whose outcome varies)."""
     critic_loss: str = "mse"
     """The critics' regression loss: ``mse`` (SAC) or ``huber`` (smooth L1, the DQN methods' TD loss)."""
-    target_update_freq: int = 2
-    """Gradient steps between target updates."""
+
+    def validate(self, where=""):
+        need = checker(where)
+        for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):
+            need(getattr(self, name) > 0, name, "must be > 0")
+        need(0 <= self.alpha_beta < 1, "alpha_beta", "must be in [0, 1)")
+        for name in ("critic_tau", "encoder_tau"):
+            need(0 < getattr(self, name) <= 1, name, "must be in (0, 1]")
+        for name in ("actor_update_freq", "target_update_freq"):
+            need(getattr(self, name) >= 1, name, "must be >= 1")
+        need(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden", "needs layers of width >= 1")
+        need(self.target_q in ("min", "mean"), "target_q", f"must be 'min' or 'mean', got {self.target_q!r}")
+        need(self.critic_loss in ("mse", "huber"), "critic_loss", f"must be 'mse' or 'huber', got {self.critic_loss!r}")
+        self.validate_own(need)
+
+    def validate_own(self, need) -> None:
+        """The checks of a subclass's own fields (``need`` = the checker of :meth:`validate`)."""
+
+
+@dataclass
+class SACConfig(SACCoreConfig):
+    """Discrete SAC core of SAC-AE and CURL; their configs (training/agents/sac_ae.py, curl.py) add their part."""
+
+    target_entropy_ratio: float = 0.5
+    """Target entropy = ratio · log(n_actions) (Christodoulou: 0.98, too close to uniform for 3 actions; see the
+    module docstring)."""
 
     SECTION: ClassVar[str] = ""
     """The key of a variant's own section (``ae``, ``curl``) in a stored ``sac`` mapping."""
@@ -113,23 +138,8 @@ class SACConfig(AgentConfig):
         """An old flat trainer config held this agent's settings in its ``sac`` section."""
         return cls.section(flat.get("sac") or {})
 
-    def validate(self, where=""):
-        need = checker(where)
-        need(all(v > 0 for v in (self.actor_lr, self.critic_lr, self.alpha_lr, self.init_alpha)),
-             "actor_lr/critic_lr/alpha_lr/init_alpha", "must be > 0")
-        need(0 <= self.alpha_beta < 1, "alpha_beta", "must be in [0, 1)")
+    def validate_own(self, need) -> None:
         need(0 < self.target_entropy_ratio < 1, "target_entropy_ratio", "must be in (0, 1)")
-        need(0 < self.critic_tau <= 1 and 0 < self.encoder_tau <= 1, "critic_tau/encoder_tau", "must be in (0, 1]")
-        need(self.actor_update_freq >= 1 and self.target_update_freq >= 1, "actor_update_freq/target_update_freq",
-             "must be >= 1")
-        need(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden", "needs layers of width >= 1")
-        check_critic_options(need, self)
-
-
-def check_critic_options(need, cfg) -> None:
-    """The critic options every SAC config has (``target_q``, ``critic_loss``), checked with ``need``."""
-    need(cfg.target_q in ("min", "mean"), "target_q", f"must be 'min' or 'mean', got {cfg.target_q!r}")
-    need(cfg.critic_loss in ("mse", "huber"), "critic_loss", f"must be 'mse' or 'huber', got {cfg.critic_loss!r}")
 
 
 # --------------------------------------------------------------------------------------

@@ -34,64 +34,26 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sumo_bev.config import checker, from_dict
+from sumo_bev.config import from_dict
 
-from .base import AgentConfig, mlp
+from .base import mlp
 from .curl import CURLAgent, CURLConfig
-from .pixel_dqn import CNNConfig
-from .sac import SACAgent, SACEncoder, check_critic_options
+from .sac import SACAgent, SACCoreConfig, SACEncoder
 from .sac_ae import SACAEAgent, SACAEConfig
 
 
 @dataclass
-class SACContinuousConfig(AgentConfig):
-    """Continuous SAC core of ``sac_ae_continuous`` and ``curl_continuous`` (the authors' values unless noted)."""
+class SACContinuousConfig(SACCoreConfig):
+    """Continuous SAC core of ``sac_ae_continuous`` and ``curl_continuous``: the fields every SAC config has
+    (:class:`~training.agents.sac.SACCoreConfig`, the authors' values) and the Gaussian actor's log σ range."""
 
-    cnn: CNNConfig = field(default_factory=lambda: CNNConfig(features=50))
-    """Encoder, as in the discrete variants: pixel_dqn's conv layers, linear -> ``features`` (authors: 50) ->
-    LayerNorm (-> tanh in sac_ae_continuous)."""
-    hidden: list[int] = field(default_factory=lambda: [256, 256])
-    """Hidden layers of the actor's MLP and of each Q(z, a) head (authors: 1024, 1024)."""
-    actor_lr: float = 1e-3
-    """Adam learning rate of the Gaussian actor (authors: 1e-3)."""
-    critic_lr: float = 1e-3
-    """Adam learning rate of the twin Q(z, a) and of the encoder under the critic's loss (authors: 1e-3)."""
-    alpha_lr: float = 1e-4
-    """Adam learning rate of log α (authors: 1e-4)."""
-    alpha_beta: float = 0.5
-    """Adam β₁ of log α (authors: 0.5)."""
-    init_alpha: float = 0.1
-    """Initial temperature α (authors: 0.1), in the env's reward units per decision: the agent's own is
-    α × reward_scale (training/agents/sac.py's docstring)."""
     log_std_min: float = -10.0
     """Lower end of the actor's log σ (its tanh output is mapped affinely onto [log_std_min, log_std_max])."""
     log_std_max: float = 2.0
     """Upper end of the actor's log σ."""
-    critic_tau: float = 0.01
-    """Polyak rate of the target Q(z, a) heads, per target update (authors: 0.01)."""
-    encoder_tau: float = 0.05
-    """Polyak rate of the target encoder (CURL's momentum encoder), per target update (authors: 0.05)."""
-    actor_update_freq: int = 2
-    """Gradient steps per actor and α update (authors: 2)."""
-    target_update_freq: int = 2
-    """Gradient steps per target update (authors: 2)."""
-    target_q: str = "min"
-    """The twin target critics' value: ``min`` (SAC's clipped double Q) or ``mean`` (as the discrete variants')."""
-    critic_loss: str = "mse"
-    """The critics' regression loss: ``mse`` (SAC) or ``huber`` (as the discrete variants')."""
 
-    def validate(self, where=""):
-        need = checker(where)
-        for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):
-            need(getattr(self, name) > 0, name, "must be > 0")
-        need(0 <= self.alpha_beta < 1, "alpha_beta", "must be in [0, 1)")
+    def validate_own(self, need) -> None:
         need(self.log_std_min < self.log_std_max, "log_std_min", f"must be below log_std_max ({self.log_std_max})")
-        for name in ("critic_tau", "encoder_tau"):
-            need(0 < getattr(self, name) <= 1, name, "must be in (0, 1]")
-        for name in ("actor_update_freq", "target_update_freq"):
-            need(getattr(self, name) >= 1, name, "must be >= 1")
-        need(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden", "needs layers of width >= 1")
-        check_critic_options(need, self)
 
 
 @dataclass
