@@ -82,6 +82,7 @@ nav:
       - Which state does the DQN need?: results/which-state.md
       - What do the VAE heads learn?: results/vae-heads.md
       - "ours_aff: reading the gaps from the BEV": results/ours-aff.md
+      - "Why the discrete SAC-AE and CURL stop driving": results/sac-collapse/README.md
       - Generated reports:
           - The CPU run's report: results/reproduce/cpu/README.md
           - Its checkpoints (not in the repository): results/reproduce/cpu/checkpoints.md
