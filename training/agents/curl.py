@@ -120,11 +120,9 @@ class CURLAgent(SACAgent):
     def views(self, batch, rng):
         return self.crop(batch["state"], rng), self.crop(batch["next_state"], rng)
 
-    def contrastive_loss(self, anchor: torch.Tensor, positive: torch.Tensor, q: torch.Tensor | None = None) -> torch.Tensor:
-        """InfoNCE with bilinear logits q^T W k: query = online encoder(anchor), key = momentum encoder(positive);
-        the positives are the diagonal of the (B, B) logits. ``q``: the anchor's latent when the caller has it."""
-        if q is None:
-            q = self.encoder(anchor)
+    def contrastive_loss(self, q: torch.Tensor, positive: torch.Tensor) -> torch.Tensor:
+        """InfoNCE with bilinear logits q^T W k: query ``q`` = the online encoder's latent of the anchor crop, key =
+        momentum encoder(positive); the positives are the diagonal of the (B, B) logits."""
         with torch.no_grad():
             k = self.encoder_target(positive)
         logits = q @ (self.curl_w.W @ k.T)
@@ -135,7 +133,7 @@ class CURLAgent(SACAgent):
         return step % self.sac.curl.update_freq == 0
 
     def aux_step(self, batch, obs, z, rng) -> dict:
-        loss = self.contrastive_loss(obs, self.crop(batch["state"], rng), z)  # anchor = the critic's crop
+        loss = self.contrastive_loss(z, self.crop(batch["state"], rng))  # anchor = the critic's crop
         opt = self.aux_opt["cpc"]
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -104,11 +104,8 @@ class SACAEAgent(SACAgent):
         level = torch.bitwise_right_shift(obs, 8 - self.sac.ae.bits).float()  # floor(obs / 2^(8-bits)), on uint8
         return torch.rand_like(level).add_(level).mul_(1.0 / bins).sub_(0.5)  # (level + U[0, 1)) / bins - 0.5
 
-    def reconstruction_loss(self, obs: torch.Tensor, z: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reconstruction MSE of the quantised ``obs`` (uint8) and the latent L2 penalty; ``z``: its latent when the
-        caller has it (the encoder is run otherwise)."""
-        if z is None:
-            z = self.encoder(obs)
+    def reconstruction_loss(self, obs: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reconstruction MSE of the quantised ``obs`` (uint8) from its latent ``z``, and the latent L2 penalty."""
         rec = F.mse_loss(self.decoder(z), self.target(obs))
         return rec, (0.5 * z.pow(2).sum(1)).mean()
 
