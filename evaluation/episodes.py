@@ -48,17 +48,17 @@ def preflight(entries: list[dict], control: str | None, env_overrides: dict, dev
     from evaluation.policies import is_scripted, load_policy
     from training.policy_file import read_policy_file
 
-    learned = [e for e in entries if not is_scripted(e["spec"])]
-    controls = set()
-    for e in learned:
-        controls.add(read_policy_file(e["spec"])["control"])
+    trained = {i: read_policy_file(e["spec"])["control"] for i, e in enumerate(entries) if not is_scripted(e["spec"])}
+    discrete = {c for c in trained.values() if c != "accel"}
     if control is None:
-        if len(controls) > 1:
-            raise ValueError(f"the policies were trained with different control modes {sorted(controls)}: "
+        if len(discrete) > 1:
+            raise ValueError(f"the policies were trained with different control modes {sorted(discrete)}: "
                              f"evaluate them separately")
-        control = controls.pop() if controls else "speed"
+        control = discrete.pop() if discrete else ("accel" if trained else "speed")
     if control not in CONTROLS:
         raise ValueError(f"--control must be one of {', '.join(CONTROLS)}, got {control!r}")
+    for i, e in enumerate(entries):  # a continuous-action policy drives the same episodes under its own control
+        e["control"] = "accel" if trained.get(i) == "accel" else control
     # env overrides: the policies' bev/ego (their observation and actions), then the command's
     pols, desc = [], []
     for e in entries:
@@ -71,7 +71,7 @@ def preflight(entries: list[dict], control: str | None, env_overrides: dict, dev
     except ConfigError as ex:
         raise ConfigError(f"env override {ex}") from None
     for e in entries:
-        p = load_policy(e["spec"], control=control, label=e["label"], encoder=e["encoder"], device=device, ego=ecfg.ego,
+        p = load_policy(e["spec"], control=e["control"], label=e["label"], encoder=e["encoder"], device=device, ego=ecfg.ego,
                         act=e.get("act", "greedy"))
         rep = getattr(p, "rep", None)
         want = (11, ecfg.bev.height, ecfg.bev.width)
@@ -377,9 +377,9 @@ def evaluate(policies, out, scenario: str = "intersection5", vehicles=(10, 50, 1
                     e = group[run] if seeds_as_runs and len(group) > 1 else group[0]
                     if (e["label"], v, run) in done:
                         continue
-                    tasks.append({"entry": e, "vehicles": v, "run": run, "episodes": int(episodes), "control": control,
+                    tasks.append({"entry": e, "vehicles": v, "run": run, "episodes": int(episodes), "control": e["control"],
                                   "device": device, "aggressive": float(aggressive), "scenario": str(scenario),
-                                  "env_kwargs": env_kwargs, "record": int(record) if run == 0 else 0,
+                                  "env_kwargs": {**env_kwargs, "control": e["control"]}, "record": int(record) if run == 0 else 0,
                                   "record_every": int(record_every), "record_scale": int(record_scale), "out": str(out),
                                   "seed_base": seed_base})
 

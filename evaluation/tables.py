@@ -122,8 +122,17 @@ def _protocol_text(cfg: dict, runs: int) -> str:
              "every run)") if cfg.get("seeds_as_runs") else ""
     return (f"{runs} run{'s' if runs != 1 else ''} of {cfg['episodes']} episode{'s' if cfg['episodes'] != 1 else ''} each{seeds}, mean ± std over the runs "
             f"(population std, ddof=0); scenario {cfg['scenario']}, {cfg['aggressive'] * 100:g} % aggressive drivers, "
-            f"control '{cfg['control']}', decision interval {_decision_s(cfg)} s, {_acting(cfg)}, fixed evaluation seeds "
+            f"control '{cfg['control']}'{_other_controls(cfg)}, decision interval {_decision_s(cfg)} s, {_acting(cfg)}, fixed evaluation seeds "
             f"{(cfg.get('seeds') or {}).get('formula', '2**30 + run * 100000 + episode')} (the same for every method)")
+
+
+def _other_controls(cfg: dict) -> str:
+    """The rows whose trained policies act under another control than the table's (continuous-action agents)."""
+    by: dict[str, set] = {}
+    for p in cfg.get("policies", []):
+        if p.get("kind") == "learned" and p.get("control", cfg["control"]) != cfg["control"]:
+            by.setdefault(p["control"], set()).add(p["label"])
+    return "".join(f" ({', '.join(sorted(labels))}: control '{c}')" for c, labels in sorted(by.items()))
 
 
 def _acting(cfg: dict) -> str:

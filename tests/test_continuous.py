@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import math
 import warnings
 
@@ -327,6 +328,20 @@ def test_continuous_methods_train_resume_and_evaluation_drives_them(method, tmp_
     assert res["control"] == "accel" and res["episodes_run"] == 2 and res["gifs"]  # the recorder captions commands
     rows = list(csv.DictReader((ev_out / "episodes.csv").open()))
     assert len(rows) == 2 and all(int(r["steps"]) >= 1 for r in rows)
+    # a table of discrete rows (control 'speed') takes the continuous row too, on the same episodes: a reference row
+    # first, the agent's row added to the folder later (as the pipeline does)
+    mixed = tmp_path / "mixed"
+    common = dict(scenario="roundabout", vehicles=[5], runs=1, episodes=1, control="speed", progress=False,
+                  env={"sim": {**SIM, "episode_length_s": 5.0}})
+    evaluate(["always_accelerate"], mixed, **common)
+    res = evaluate([str(out / "policy.pt")], mixed, **common)
+    assert res["control"] == "speed" and res["episodes_run"] == 1
+    cfg = json.loads((mixed / "config.json").read_text())
+    assert cfg["control"] == "speed"
+    assert {p["label"]: p["control"] for p in cfg["policies"]} == {method: "accel", "always_accelerate": "speed"}
+    ep = {r["method"]: r for r in csv.DictReader((mixed / "episodes.csv").open())}
+    assert set(ep) == {method, "always_accelerate"} and ep[method]["seed"] == ep["always_accelerate"]["seed"]
+    assert f"control 'speed' ({method}: control 'accel')" in (mixed / "tables.md").read_text()
     rows = list(csv.DictReader((out / "train.csv").open()))
     assert any(int(r["step"]) > 100 and math.isfinite(float(r["td_loss"])) for r in rows)
     assert all(0 < float(r["epsilon"]) < 10 for r in rows)  # the temperature alpha, logged as 'epsilon'

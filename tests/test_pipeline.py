@@ -82,6 +82,27 @@ def test_table_agents_keep_snapshots_and_the_tables_evaluate_the_one_chosen_on_v
         dataclasses.replace(prof, snapshots=-1).validate()
 
 
+def test_continuous_baselines_train_under_accel_and_join_the_tables_of_the_discrete_rows(tmp_path):
+    prof = load_profile("baselines")
+    units = plan(prof, tmp_path)
+    by = {u.key: u for u in units}
+    assert "dataset" not in by and not [k for k in by if k.startswith("vae/")]  # pixel methods only: no VAE, no data
+    for sc in prof.scenarios:
+        for m in prof.table_methods:
+            for s in prof.seeds:
+                agent, sel = by[f"rl/{sc}/{m}/seed{s}"], by[f"select/{sc}/{m}/seed{s}"]
+                assert agent.args["config"]["control"] == "accel" and sel.args["control"] == "accel"
+                assert agent.args["config"]["train_every"] == 4 and agent.args["config"]["keep_snapshots"] == 5
+            # the table's control stays the references' (the evaluation runs a continuous policy under its own)
+            assert by[f"eval/{sc}/{m}"].args["control"] == "speed" == by[f"eval/{sc}/rule"].args["control"]
+    # a profile mixing both kinds: each agent gets the control its method takes
+    import dataclasses
+
+    mixed = {u.key: u for u in plan(dataclasses.replace(prof, table_methods=["curl", "curl_continuous"]), tmp_path)}
+    assert mixed["rl/roundabout/curl/seed0"].args["config"]["control"] == "speed"
+    assert mixed["rl/roundabout/curl_continuous/seed0"].args["config"]["control"] == "accel"
+
+
 def test_profiles_survive_their_yaml_and_bad_methods_are_named(tmp_path):
     for name in profile_names():
         prof = load_profile(name)

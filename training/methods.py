@@ -61,6 +61,11 @@ class Method:
         loop's settings ``run``; ``n_actions``: the env's action count, or for a continuous agent its action size."""
         return self.agent.from_config(rep.state_shape, n_actions, agent_cfg, run, device)
 
+    def control_under(self, control: str) -> str:
+        """The control this method's agents run with where the discrete methods run with ``control``: that one if the
+        method takes it, else its own (a continuous-action method: 'accel')."""
+        return control if control in self.controls else self.controls[0]
+
     @property
     def continuous(self) -> bool:
         """Whether its agent takes continuous actions (float vectors, control 'accel') rather than action indices."""

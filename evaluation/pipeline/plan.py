@@ -86,8 +86,6 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
 
     profile.validate()  # a profile made in code has not been through load_profile
     root = Path(root)
-    units = [Unit("dataset", "dataset", {"out": str(root / "data"), "config": {**profile.dataset, "frames": profile.frames},
-                                         "workers": profile.workers}, slots=max(1, profile.workers))]
     curve_methods = list(dict.fromkeys(profile.ablation_methods + profile.table_methods))
     all_methods = list(dict.fromkeys(profile.table_methods + profile.ablation_methods
                                      + ([profile.fraction_method] if profile.fractions else [])))
@@ -98,6 +96,10 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
     for name, share in profile.fractions.items():
         heads = _fraction_heads(profile)
         vaes[_vae_name(heads, name)] = {"heads": list(heads), "fraction": float(share)}
+    # the dataset, when a VAE or the latent figures need it (a profile of pixel methods alone has none)
+    units = ([Unit("dataset", "dataset", {"out": str(root / "data"), "config": {**profile.dataset, "frames": profile.frames},
+                                          "workers": profile.workers}, slots=max(1, profile.workers))]
+             if vaes or profile.latent_figures else [])
     table_vaes = {_vae_name(h) for h in vae_heads(profile.table_methods)}
     later_vaes = []  # the VAEs only the ablations need start after the tables' agents
     for name, v in vaes.items():
@@ -122,7 +124,8 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
             deps.append(f"vae/{vname}")
             if encoder_vae:
                 over["encoder"] = str(root / "vae" / vname / "vae.pt")
-        cfg = {**over, "scenario": scenario, "method": method, "vae_dir": str(root / "vae"), "control": control,
+        cfg = {**over, "scenario": scenario, "method": method, "vae_dir": str(root / "vae"),
+               "control": get_method(method).control_under(control),
                "total_steps": profile.rl_steps, "num_envs": profile.num_envs, "seed": seed,
                "aggressive": profile.aggressive.get(scenario, 0.2), "device": device,
                "curriculum": [dict(s) for s in profile.curriculum]}
@@ -161,7 +164,7 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
             selections[u.key] = Unit("select/" + u.key.split("/", 1)[1], "select",
                                      {"run": u.args["out"], "scenario": c["scenario"], "aggressive": c["aggressive"],
                                       "vehicles": profile.eval_vehicles, "episodes": profile.select_episodes,
-                                      "control": profile.control, "device": device, "workers": profile.workers,
+                                      "control": c["control"], "device": device, "workers": profile.workers,
                                       "env": ev_env}, deps=[u.key], slots=max(1, profile.workers))
     with_selection = lambda us: [x for u in us for x in (u, selections.get(u.key)) if x is not None]  # noqa: E731
     # the cheap agents first (frozen-VAE states) and their tables; the pixel methods' agents after them
