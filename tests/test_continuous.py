@@ -165,6 +165,8 @@ def test_agents_fit_the_protocol_act_in_range_and_greedy_is_tanh_mu(method):
     wide = torch.tensor([[50.0, 2.0], [-50.0, 2.0], [0.0, 2.0]]).repeat(200, 1)  # saturated and wide Gaussians
     for b in (agent.behaviour_action(wide, np.random.default_rng(1), {}), agent.greedy_action(wide)):
         assert b.dtype == np.float32 and np.all(np.abs(b) <= 1.0)
+    with pytest.raises(TypeError, match="no action probabilities"):  # the discrete agents' probs() has no meaning here
+        agent.probs(obs)
 
 
 @pytest.mark.parametrize("method", list(AGENTS))

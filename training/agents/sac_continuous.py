@@ -156,6 +156,12 @@ class SACContinuousAgent(SACAgent):
             x = x[None]
         return self.policy(self._obs(x))
 
+    def probs(self, obs: np.ndarray) -> np.ndarray:
+        """Not defined: a continuous policy has a density, not action probabilities (:meth:`actor_output` gives its
+        (μ, log σ))."""
+        raise TypeError(f"{type(self).__name__} acts with continuous commands: it has no action probabilities "
+                        f"(actor_output() gives the squashed Gaussian's mu and log sigma)")
+
     def act(self, obs: np.ndarray, rng: np.random.Generator | None = None, step: int | None = None) -> np.ndarray:
         """float32 actions (B, A) in [-1, 1]: greedy tanh(μ) (``step=None``), else a sample of the squashed
         Gaussian (noise drawn with ``rng``)."""
