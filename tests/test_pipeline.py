@@ -179,6 +179,19 @@ def test_tiny_profile_runs_every_stage_in_child_processes_and_resumes(tmp_path):
         assert len(list(csv.DictReader(f))) == out["units"]
 
 
+def test_one_job_in_process_runs_a_table_whose_agent_is_planned_after_its_evaluation(tmp_path):
+    """The plan lists the pixel methods' agents after the evaluations (the cheap tables first); with one job the
+    units run in the scheduler's own process, and the evaluation must still start once its agent is done."""
+    prof = tiny_profile(table_methods=["curl_continuous"], latent_figures=False, jobs=1, snapshots=2, select_episodes=1,
+                        rl_overrides={**TINY.rl_overrides, "checkpoint_every": 60, "batch_size": 8})
+    keys = [u.key for u in plan(prof, tmp_path / "run")]
+    assert keys.index("eval/intersection5/curl_continuous") < keys.index("rl/intersection5/curl_continuous/seed0")
+    out = run(prof, tmp_path / "run", device="cpu")
+    assert out["failed"] == [] and out["ran"] == out["units"] == len(keys)
+    with open(tmp_path / "run" / "eval" / "intersection5" / "results.csv", newline="") as f:
+        assert sorted(r["method"] for r in csv.DictReader(f)) == ["curl_continuous", "rule"]
+
+
 def test_a_unit_runs_once_at_a_time_and_a_dead_holders_lock_is_taken_over(tmp_path):
     import subprocess
 

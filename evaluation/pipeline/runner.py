@@ -386,6 +386,7 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
     try:
         while todo or running:
             busy = sum(by_key[k].slots for k in running)
+            ran_here = False  # a unit ran in this process during this pass: units after it in the plan may be ready now
             for u in list(todo):
                 if any(d in failed for d in u.deps):
                     todo.remove(u)
@@ -423,6 +424,7 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
                         raise
                     (done if status == "done" else failed).add(u.key)
                     record(u.key, status, start, error=error)
+                    ran_here = True
                     continue
                 cmd = [sys.executable, "-m", "evaluation.pipeline", "--root", str(root), "--device", device, "--unit", u.key]
                 if ray is not None:
@@ -442,6 +444,8 @@ def run(profile: Profile, root, device: str = "auto", jobs: int | None = None, o
             if not running and any(unit_holder(root, u.key) is not None for u in todo):
                 time.sleep(10.0)  # units held by another pipeline on this root: wait for them
                 continue
+            if not running and ran_here:
+                continue  # a unit planned before the one that just ran (an evaluation before a pixel agent) may start now
             if not running:
                 if todo:  # nothing can start: every remaining unit waits on a failed one
                     for u in todo:
