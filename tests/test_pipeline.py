@@ -392,3 +392,28 @@ def test_the_report_reads_the_plan_and_nothing_calls_back():
         bad = {m for m in imports(rel) if m.startswith(("evaluation.report", "evaluation.pipeline.runner"))}
         assert not bad, (rel, bad)
     assert "evaluation.report.write_report" in imports("evaluation/pipeline/runner.py")
+
+
+def test_a_published_copy_keeps_records_and_figures_lists_the_model_files_and_reads_as_finished(tmp_path):
+    import hashlib
+
+    from evaluation.pipeline.publish import main as publish_main
+    from evaluation.pipeline.publish import publish
+
+    prof = tiny_profile(latent_figures=False, snapshots=2, select_episodes=1)
+    root = tmp_path / "run"
+    assert run(prof, root, device="cpu")["failed"] == []
+    (root / "eval" / "intersection5" / "big.gif").write_bytes(b"GIF89a" + bytes(2000))
+    res = publish(root, tmp_path / "pub", max_gif_bytes=1000)
+    pub = tmp_path / "pub"
+    assert not list(pub.rglob("*.pt")) and not list(pub.rglob("*.sha256")) and not (pub / "data").exists()
+    assert not [p for p in pub.rglob("*") if {"tb", "locks", "logs", "snapshots"} & set(p.relative_to(pub).parts)]
+    assert (pub / "eval" / "intersection5" / "tables.md").read_text() == (root / "eval" / "intersection5" / "tables.md").read_text()
+    assert res["left_out"] == ["eval/intersection5/big.gif"] and not (pub / "eval" / "intersection5" / "big.gif").exists()
+    policy = root / "rl" / "intersection5" / "ours" / "seed0" / "policy.pt"
+    listed = (pub / "checkpoints.md").read_text()
+    assert f"| `rl/intersection5/ours/seed0/policy.pt` | {policy.stat().st_size} | `{hashlib.sha256(policy.read_bytes()).hexdigest()[:16]}" in listed
+    # the copy holds what the plan needs to call every unit finished (without the model files)
+    assert {u.key for u in plan(prof, pub) if is_done(u, binaries=False)} == {u.key for u in plan(prof, root)} - {"dataset"}
+    assert publish_main(["--root", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")]) == 2
+    assert publish_main(["--root", str(root), "--out", str(root / "inside")]) == 2

@@ -1,0 +1,84 @@
+"""A pipeline run's published copy: its text, CSV, YAML, JSON and figures, without the model files.
+
+    python -m evaluation.pipeline.publish --root runs/reproduce/baselines --out docs/results/reproduce/baselines
+
+The copy holds what a reader looks at and what the report needs to call the run finished (``summary.json``,
+``results.csv``, ``selection.json``, ...; :func:`evaluation.pipeline.plan.is_done` without binaries), so the
+pipeline's report reads the same from it. Left out: checkpoints and policies (``*.pt`` and their ``.sha256``
+sidecars: they belong under ``models/``), TensorBoard logs (``tb/``), the dataset (``data/``), the scheduler's
+``locks/`` and ``logs/``, snapshots, replay buffers, and any GIF over ``max_gif_bytes`` (the repository's limit is
+1 MB). ``checkpoints.md`` in the copy lists every model file left out, with its size and SHA-256, so a
+regenerated file can be told from the original. Every file is written atomically; publishing again updates the copy.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+from pathlib import Path
+
+from sumo_bev.atomic import write_bytes, write_text
+
+KEPT_SUFFIXES = (".csv", ".json", ".yaml", ".md", ".png", ".gif")
+"""The files a published copy holds (by suffix)."""
+SKIPPED_DIRS = ("tb", "data", "locks", "logs", "snapshots")
+"""Folders never copied (TensorBoard logs, the dataset, the scheduler's state, policy snapshots)."""
+MODEL_SUFFIXES = (".pt",)
+
+
+def _skipped(rel: Path) -> bool:
+    return any(part in SKIPPED_DIRS for part in rel.parts[:-1])
+
+
+def publish(root, out, max_gif_bytes: int = 1_000_000) -> dict:
+    """Copy the publishable files of the run in ``root`` to ``out`` (module docstring); returns
+    {'copied': n, 'models': [(relative path, bytes, sha256)], 'left_out': [relative paths of too-large GIFs]}."""
+    root, out = Path(root), Path(out)
+    if not (root / "profile.yaml").is_file():
+        raise FileNotFoundError(f"{root}: not a pipeline run (no profile.yaml)")
+    if out.resolve() == root.resolve() or root.resolve() in out.resolve().parents:
+        raise ValueError(f"--out {out} lies inside the run {root}: publish it somewhere else")
+    copied, models, left_out = 0, [], []
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        rel = path.relative_to(root)
+        if path.suffix in MODEL_SUFFIXES and "snapshots" not in rel.parts:
+            data = path.read_bytes()
+            models.append((rel.as_posix(), len(data), hashlib.sha256(data).hexdigest()))
+            continue
+        if path.suffix not in KEPT_SUFFIXES or _skipped(rel) or path.name.endswith(".lock"):
+            continue
+        if path.suffix == ".gif" and path.stat().st_size > max_gif_bytes:
+            left_out.append(rel.as_posix())
+            continue
+        write_bytes(out / rel, path.read_bytes())
+        copied += 1
+    lines = ["# Model files of this run (not in this copy)", "",
+             f"The run wrote these files under `{root}`; the copy leaves them out (checkpoints live under `models/`).",
+             "torch's CPU kernels are not bit-reproducible across machines and thread counts, so a regenerated file need",
+             "not match these digests byte for byte.", "", "| file | bytes | SHA-256 (first 16 hex digits) |",
+             "|---|---|---|"]
+    lines += [f"| `{rel}` | {size} | `{digest[:16]}…` |" for rel, size, digest in models]
+    if left_out:
+        lines += ["", f"GIFs over {max_gif_bytes} bytes, also left out: " + ", ".join(f"`{r}`" for r in left_out)]
+    write_text(out / "checkpoints.md", "\n".join(lines) + "\n")
+    return {"copied": copied + 1, "models": models, "left_out": left_out}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m evaluation.pipeline.publish", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--root", required=True, help="the pipeline run (its --root)")
+    ap.add_argument("--out", required=True, help="the published copy (created or updated)")
+    ap.add_argument("--max-gif-bytes", type=int, default=1_000_000, help="larger GIFs are left out (default 1 MB)")
+    a = ap.parse_args(argv)
+    try:
+        res = publish(a.root, a.out, a.max_gif_bytes)
+    except (OSError, ValueError) as e:  # OSError: FileNotFoundError, the atomic writer's OutputError
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{res['copied']} files in {a.out}; {len(res['models'])} model files left out (listed in checkpoints.md)"
+          + (f"; {len(res['left_out'])} GIFs over the size limit left out" if res["left_out"] else ""))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
