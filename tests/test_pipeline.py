@@ -190,6 +190,19 @@ def test_one_job_in_process_runs_a_table_whose_agent_is_planned_after_its_evalua
     assert out["failed"] == [] and out["ran"] == out["units"] == len(keys)
     with open(tmp_path / "run" / "eval" / "intersection5" / "results.csv", newline="") as f:
         assert sorted(r["method"] for r in csv.DictReader(f)) == ["curl_continuous", "rule"]
+    # the agent exports as the tables evaluated it: the policy chosen on validation seeds, its encoder inside it
+    import numpy as np
+
+    from evaluation.policies import load_policy
+    from training.export import export_run
+
+    agent = tmp_path / "run" / "rl" / "intersection5" / "curl_continuous" / "seed0"
+    res = export_run(agent, tmp_path / "models")
+    assert res["selected"] and res["vae"] is None
+    shipped = tmp_path / "models" / "intersection5" / "curl_continuous" / "seed0"
+    assert (shipped / "selection.json").read_text() == (agent / "selection.json").read_text()
+    frames = np.random.default_rng(0).integers(0, 256, (3, 11, 64, 64), dtype=np.uint8)
+    assert np.array_equal(load_policy(shipped / "policy.pt").act(frames), load_policy(agent / "policy_selected.pt").act(frames))
 
 
 def test_a_unit_runs_once_at_a_time_and_a_dead_holders_lock_is_taken_over(tmp_path):

@@ -19,7 +19,10 @@ from training.policy_file import read_policy_file
 from training.train import build_parser, main, make_config
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = sorted(ROOT.glob("models/*/*/seed*/config.yaml"))
+SHIPPED_ALL = sorted(ROOT.glob("models/*/*/seed*/config.yaml"))
+SHIPPED = [p for p in SHIPPED_ALL if "agent" not in yaml.safe_load(p.read_text())]
+"""The shipped agents the old trainer wrote (flat configs, before the ``agent:`` section)."""
+SHIPPED_NEW = [p for p in SHIPPED_ALL if p not in SHIPPED]
 DQN_KEYS = ("lr", "hidden", "double_dqn", "target_update", "eps_start", "eps_end", "eps_fraction")
 
 
@@ -75,6 +78,14 @@ def test_shipped_model_configs_and_policies_load_in_the_new_form(path):
     assert meta["config"]["agent"] == cfg.agent and "lr" not in meta["config"]
     assert from_dict(TrainConfig, meta["config"]) == cfg  # what evaluation.rerun reads back
     assert changed_settings(from_dict(TrainConfig, meta["config"]), cfg) == []  # resuming such a run is allowed
+
+
+@pytest.mark.parametrize("path", SHIPPED_NEW, ids=lambda p: str(p.relative_to(ROOT / "models")))
+def test_shipped_configs_in_the_current_form_are_their_policies_configs(path):
+    cfg = make_config(path)
+    meta = read_policy_file(path.parent / "policy.pt")
+    assert from_dict(TrainConfig, meta["config"]) == cfg and meta["method"] == cfg.method
+    assert changed_settings(from_dict(TrainConfig, meta["config"]), cfg) == []
 
 
 def test_every_shipped_config_file_loads_for_every_method():

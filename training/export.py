@@ -1,4 +1,4 @@
-"""Export trained DQN agents into a self-contained folder (the repository's ``models/``).
+"""Export trained agents into a self-contained folder (the repository's ``models/``).
 
     python -m training.export runs/cpu/rl/intersection5/ours/seed0 --out models
 
@@ -9,8 +9,12 @@ relative to the folder that holds ``--out``), ``config.yaml``, ``summary.json`` 
 ``OUT/vae/<heads>-<first 8 hex digits of its SHA-256>/`` when ``OUT/vae/<heads>/`` already holds
 another VAE with these heads (policies exported before keep theirs).
 ``evaluation.evaluate --policy models/intersection5/ours/seed0/policy.pt`` then works from a
-fresh clone: the relative encoder path is resolved above the policy file. Files are written
-atomically; running it again overwrites the same files.
+fresh clone: the relative encoder path is resolved above the policy file. A pixel method's policy
+(``dqn_cnn_e2e``, ``sac_ae``, ``curl`` and their continuous variants) holds its own encoder and is
+copied as it is. A run whose snapshots were chosen on validation seeds (``evaluation.select``:
+``policy_selected.pt``, ``selection.json``) exports the chosen policy, the one the tables evaluate,
+as ``policy.pt``, with ``selection.json`` beside it. Files are written atomically; running it again
+overwrites the same files.
 """
 from __future__ import annotations
 
@@ -29,18 +33,27 @@ def _copy(src: Path, dst: Path):
 
 
 def export_run(run: Path, out: Path) -> dict:
-    """Export one run directory; returns {'policy': path, 'vae': path}."""
+    """Export one run directory; returns {'policy': path, 'vae': path or None (a pixel method), 'selected': whether
+    the policy is the one chosen on validation seeds}."""
     from training.methods import get as get_method
     from training.policy_file import find_encoder, read_policy_file
     from training.representations import heads_name
 
     run, out = Path(run), Path(out)
-    pol_path = run / "policy.pt"
+    selected = (run / "policy_selected.pt").is_file() and (run / "selection.json").is_file()
+    pol_path = run / ("policy_selected.pt" if selected else "policy.pt")
     meta = read_policy_file(pol_path)  # clear errors for a missing or unfinished run
     cfg = meta["config"]
     method, scenario = meta["method"], Path(str(cfg.get("scenario", "scenario"))).stem
-    if get_method(method).representation.kind != "frozen_vae":
-        raise ValueError(f"{pol_path}: method {method!r} has no VAE to export beside it (its encoder is in policy.pt)")
+    dst = out / scenario / method / run.name
+    ck = torch_load(pol_path, "policy checkpoint")
+    ck["exported_from"] = str(pol_path)
+    names = ("config.yaml", "summary.json", "episodes.csv") + (("selection.json",) if selected else ())
+    if get_method(method).representation.kind != "frozen_vae":  # a pixel method: its encoder is in the policy
+        torch_save(ck, dst / "policy.pt", "policy file")
+        for name in names:
+            _copy(run / name, dst / name)
+        return {"policy": str(dst / "policy.pt"), "vae": None, "selected": selected}
     heads = heads_name(get_method(method).representation.heads)
     enc = find_encoder(Path(meta["encoder"]), pol_path)
     if not enc.is_file():
@@ -53,14 +66,11 @@ def export_run(run: Path, out: Path) -> dict:
         copy_verified(enc, vae_dir / "vae.pt", "VAE checkpoint")  # with its sidecar vae.pt.sha256
     for name in ("config.yaml", "summary.json"):
         _copy(enc.parent / name, vae_dir / name)
-    dst = out / scenario / method / run.name
-    ck = torch_load(pol_path, "policy checkpoint")
     ck["encoder"] = (vae_dir / "vae.pt").as_posix()  # relative to the folder holding OUT (found above the policy)
-    ck["exported_from"] = str(run)
     torch_save(ck, dst / "policy.pt", "policy file")
-    for name in ("config.yaml", "summary.json", "episodes.csv"):
+    for name in names:
         _copy(run / name, dst / name)
-    return {"policy": str(dst / "policy.pt"), "vae": str(vae_dir / "vae.pt")}
+    return {"policy": str(dst / "policy.pt"), "vae": str(vae_dir / "vae.pt"), "selected": selected}
 
 
 def main(argv=None) -> int:
