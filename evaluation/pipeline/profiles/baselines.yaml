@@ -31,5 +31,7 @@ latent_figures: false
 record: 1
 rl_config: training/configs/cpu_drive.yaml
 method_overrides:
-  sac_ae_continuous: {train_every: 4, batch_size: 32}
+  # the auto-encoder's encoder learning rate 1e-4 (SAC-AE: 1e-3), chosen on training seed 0 and validation seeds
+  # (docs/results/sac-collapse): with 1e-3 the agent stood on every seed
+  sac_ae_continuous: {train_every: 4, batch_size: 32, agent: {ae: {encoder_lr: 0.0001}}}
   curl_continuous: {train_every: 4, batch_size: 32}
