@@ -471,6 +471,47 @@ def folder_paired(folder) -> list[dict]:
     return paired_differences(episodes, cfg["scenario"], default_pairs(cfg, methods))
 
 
+ACROSS_KEYS = ("scenario", "episodes", "aggressive", "env", "seeds", "seeds_as_runs")
+"""What two evaluation folders must share for their rows to be paired seed by seed (:func:`paired_across`): the
+protocol (evaluation.protocol.PROTOCOL_KEYS) but the table's control, which only the reference rows follow."""
+
+
+def paired_across(folders, pairs) -> list[dict]:
+    """Paired differences of rows that lie in different evaluation folders (e.g. a published run's rows against a
+    later run's): the folders of one scenario are joined by episode seed when they share the protocol
+    (:data:`ACROSS_KEYS`; else ValueError naming the setting), a row found in several of them must have the same
+    episodes there (a reference row evaluated twice), and each pair ("A,B") whose rows both exist gives its cells.
+    Writes nothing."""
+    import json
+
+    from sumo_bev.csvio import read_csv
+
+    pairs = [parse_pair(p) for p in pairs]
+    by_scenario: dict[str, tuple[dict, Path, dict]] = {}
+    out = []
+    merged: dict[str, dict] = {}
+    for f in map(Path, folders):
+        if not (f / "config.json").is_file():
+            raise FileNotFoundError(f"{f}: no config.json (not an evaluation folder)")
+        cfg = json.loads((f / "config.json").read_text())
+        first = by_scenario.setdefault(cfg["scenario"], (cfg, f, {}))
+        diff = [k for k in ACROSS_KEYS if json.dumps(first[0].get(k), sort_keys=True) != json.dumps(cfg.get(k), sort_keys=True)]
+        if diff:
+            raise ValueError(f"{f} and {first[1]} were evaluated with other settings ({', '.join(diff)}): their rows "
+                             f"cannot be paired seed by seed")
+        rows = merged.setdefault(cfg["scenario"], {})
+        for r in read_csv(f / "episodes.csv"):
+            key = (r["method"], r["vehicles"], r["seed"])
+            same = ("run", "success", "crash", "steps")
+            if key in rows and any(rows[key][k] != r[k] for k in same):
+                raise ValueError(f"row {r['method']!r} is in {f} and another folder with other episodes "
+                                 f"({r['vehicles']} vehicles, seed {r['seed']}): give it another label")
+            rows.setdefault(key, r)
+    for scenario, rows in merged.items():
+        out += paired_differences(list(rows.values()), scenario, pairs)
+    return out
+
+
 def write_paired(prefix, folders, rows: list[dict]) -> list[str]:
     """PREFIX.md (one table per scenario) and PREFIX.csv of the paired rows of several folders; returns the lines."""
     from sumo_bev.atomic import write_text
@@ -500,10 +541,17 @@ def main(argv=None) -> int:
                     help="also compare rows A and B seed by seed (repeat for more; ours,dqn_rec and every learned row "
                          "against rule are always there); kept in each folder's config.json")
     ap.add_argument("--out", metavar="PREFIX", help="write the paired differences of every folder to PREFIX.md and PREFIX.csv")
+    ap.add_argument("--across", action="store_true",
+                    help="pair the --pair rows across the folders (of one scenario, evaluated with the same protocol and "
+                         "seeds) instead of within each; the folders are read, not rewritten; needs --out")
     a = ap.parse_args(argv)
+    if a.across and not (a.out and a.pair):
+        ap.error("--across needs --out and at least one --pair")
     try:
         rows = []
-        for f in a.folders:
+        if a.across:
+            rows = paired_across(a.folders, a.pair)
+        for f in ([] if a.across else a.folders):
             rows += rebuild_folder(f, a.pair)
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

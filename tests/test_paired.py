@@ -135,3 +135,36 @@ def test_the_tables_command_rebuilds_a_folder_and_writes_the_pairs_of_several(tm
     assert "## Paired differences (s1)" in tables and NOT_RECORDED in tables
     assert json.loads((tmp_path / "s1" / "config.json").read_text())["pairs"] == ["rule,dqn_rec"]
     assert main([folders[0], "--pair", "ours"]) == 2 and "--pair" in capsys.readouterr().err
+
+
+def _folder(path, scenario, episodes, cfg_extra=None):
+    path.mkdir(parents=True)
+    write_csv_atomic(path / "episodes.csv", EPISODE_COLUMNS, episodes)
+    cfg = {"scenario": scenario, "episodes": 10, "aggressive": 0.2, "control": "speed", "env": {},
+           "seeds": {"base": 2**30, "formula": "x"}, "seeds_as_runs": True, **(cfg_extra or {})}
+    (path / "config.json").write_text(json.dumps(cfg))
+    return str(path)
+
+
+def test_rows_of_two_folders_pair_by_seed_when_their_protocol_is_the_same(tmp_path, capsys):
+    rng = np.random.default_rng(3)
+    new, old, ref = (rng.integers(0, 2, (3, 10)) for _ in range(3))
+    zero = np.zeros((3, 10), int)
+    a = _folder(tmp_path / "old", "s1", _rows("ours", old, zero) + _rows("rule", ref, zero))
+    b = _folder(tmp_path / "new", "s1", _rows("curl_continuous", new, zero) + _rows("rule", ref, zero),
+                {"control": "accel"})  # the table's control may differ: only the reference rows follow it
+    before = (tmp_path / "old" / "config.json").read_text()
+    assert main([a, b, "--across", "--pair", "curl_continuous,ours", "--out", str(tmp_path / "p")]) == 0
+    rows = read_csv(tmp_path / "p.csv")
+    assert [(r["a"], r["b"], r["seeds"]) for r in rows] == [("curl_continuous", "ours", "30")]
+    assert float(rows[0]["success_diff"]) == pytest.approx((new - old).mean() * 100, abs=0.01)
+    assert (tmp_path / "old" / "config.json").read_text() == before and not (tmp_path / "old" / "tables.md").exists()
+    # another protocol, or a row with other episodes under the same label, is refused by name
+    c = _folder(tmp_path / "other", "s1", _rows("rule", ref, zero), {"aggressive": 0.5})
+    assert main([a, c, "--across", "--pair", "rule,ours", "--out", str(tmp_path / "q")]) == 2
+    assert "aggressive" in capsys.readouterr().err
+    d = _folder(tmp_path / "clash", "s1", _rows("rule", 1 - ref, zero))
+    assert main([a, d, "--across", "--pair", "rule,ours", "--out", str(tmp_path / "q")]) == 2
+    assert "row 'rule'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([a, b, "--across", "--out", str(tmp_path / "q")])  # no --pair
