@@ -13,7 +13,7 @@ DATA     ?= data/bev
 HEADS    ?= rec,plan,pred
 PROFILE  ?= cpu
 METHOD   ?= ours
-CONTROL  ?= speed
+CONTROL  ?=
 SEED     ?= 0
 STEPS    ?=
 RL_CONFIG ?= training/configs/cpu_speed.yaml
@@ -43,7 +43,7 @@ help:
 	@echo "make nets    - build (netconvert) and check the shipped scenarios"
 	@echo "make dataset [FRAMES=20000 WORKERS=2]  - BEV dataset under $(DATA)"
 	@echo "make train-vae [HEADS=rec,plan,pred PROFILE=cpu|paper]    - multi-head VAE under runs/vae/<heads>"
-	@echo "make train-rl SCENARIO=intersection5 [METHOD=ours CONTROL=speed|full SEED=0 STEPS=45000 VAE_DIR=runs/vae RL_CONFIG=...]; no VAE under runs/vae: the shipped models/vae"
+	@echo "make train-rl SCENARIO=intersection5 [METHOD=ours CONTROL=speed|full|accel (default: the config's, accel for a continuous method) SEED=0 STEPS=45000 VAE_DIR=runs/vae RL_CONFIG=...]; no VAE under runs/vae: the shipped models/vae"
 	@echo "make evaluate SCENARIO=... METHOD=... [RUNS=3 EPISODES=100]  - paper tables under runs/eval/ (runs/rl agents, else models/)"
 	@echo "make generalise [METHOD=...]  - intersection5 agents on intersection4 (paper Table IV)"
 	@echo "make curves   - learning curves of every run under runs/rl"
@@ -89,7 +89,7 @@ train-vae: $(STAMP)
 	$(PY) -m training.vae --data $(DATA) --heads $(HEADS) --profile $(PROFILE) --device $(DEVICE) --out runs/vae/$(HEADS_NAME)
 
 train-rl: $(STAMP)
-	$(PY) -m training.train --config $(RL_CONFIG) --scenario $(SCENARIO) --method $(METHOD) --control $(CONTROL) \
+	$(PY) -m training.train --config $(RL_CONFIG) --scenario $(SCENARIO) --method $(METHOD) $(if $(CONTROL),--control $(CONTROL)) \
 	    --seed $(SEED) $(if $(STEPS),--steps $(STEPS)) --device $(DEVICE) --aggressive $(AGGRESSIVE) $(if $(VAE_DIR),--vae-dir $(VAE_DIR)) \
 	    --out runs/rl/$(SCENARIO)/$(METHOD)/seed$(SEED) $(EXEC_FLAGS)
 

@@ -196,3 +196,19 @@ def test_a_fresh_checkout_trains_on_the_shipped_vae_and_says_so(tmp_path, monkey
     (tmp_path / "runs" / "vae" / "rec_plan_pred").mkdir(parents=True)
     (tmp_path / "runs" / "vae" / "rec_plan_pred" / "vae.pt").write_bytes(b"x")
     assert with_shipped_vae(make_config(method="ours")).encoder == ""     # a VAE trained here wins
+
+
+def test_a_continuous_method_under_a_discrete_config_takes_its_own_control_unless_one_is_named(capsys):
+    from training.train import with_method_control
+
+    drive = ROOT / "training" / "configs" / "cpu_drive.yaml"   # control: speed
+    over = with_method_control(drive, {"method": "curl_continuous"})
+    assert over["control"] == "accel" and make_config(drive, **over).control == "accel"
+    assert "curl_continuous acts under control 'accel', not the config's 'speed'" in capsys.readouterr().err
+    assert with_method_control(drive, {"method": "ours"}) == {"method": "ours"}  # a discrete method keeps the config's
+    assert with_method_control(None, {"method": "sac_ae_continuous"})["control"] == "accel"  # the default 'full' too
+    named = with_method_control(drive, {"method": "curl_continuous", "control": "speed"})
+    assert named["control"] == "speed"  # an explicit control stays, and the config's validation names it
+    with pytest.raises(ConfigError, match="control"):
+        make_config(drive, **named)
+    assert with_method_control(drive, {"method": "no_such"}) == {"method": "no_such"}  # make_config names it

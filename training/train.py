@@ -56,6 +56,25 @@ def make_config(file=None, **overrides) -> TrainConfig:
     return from_dict(TrainConfig, data)
 
 
+def with_method_control(file, over: dict) -> dict:
+    """``over`` with the control the run's method acts under when the command line names none and the config
+    file's (or the default) is one the method does not take: a continuous-action method (``curl_continuous``)
+    under a config written for the discrete ones (``control: speed``) runs under 'accel', and says so on stderr.
+    An explicit ``--control`` is kept (a wrong one is then refused by the config's validation)."""
+    if over.get("control") is not None:
+        return over
+    fdata = load_yaml(file) if file else {}
+    name = over.get("method") or fdata.get("method") or methods.DEFAULT_METHOD
+    if name not in methods.METHODS:
+        return over  # make_config names the unknown method
+    control = fdata.get("control") or TrainConfig.__dataclass_fields__["control"].default
+    own = methods.get(name).control_under(control)
+    if own == control:
+        return over
+    print(f"[train] {name} acts under control {own!r}, not the config's {control!r}: using {own!r}", file=sys.stderr)
+    return {**over, "control": own}
+
+
 SHIPPED_VAE_DIR = Path(__file__).resolve().parents[1] / "models" / "vae"
 """The VAEs shipped beside the agents (a source checkout's models/vae/<heads>/vae.pt)."""
 
@@ -96,7 +115,7 @@ def main(argv=None) -> int:
         over = parse_sets(a.set)
         over.update(config_overrides(a, TrainConfig))
         over.update(config_overrides(a, DQNAgentConfig, fields=list(AGENT_FLAGS)))  # flat: only DQN agents take it
-        cfg = with_shipped_vae(make_config(a.config, **over))
+        cfg = with_shipped_vae(make_config(a.config, **with_method_control(a.config, over)))
         summary = train(cfg, a.out, resume=True if a.resume else None)
         print(json.dumps(summary, indent=1))
     except (ConfigError, FileNotFoundError, ValueError, WorkerDied, ScenarioError, SimulationError, OSError) as e:
