@@ -53,6 +53,15 @@ def load_paper_numbers(path=PAPER_NUMBERS) -> dict:
     return tables
 
 
+def paper_row(method: str) -> str:
+    """The paper's row a table row is compared with: the registry's ``Method.paper_row`` (the continuous SAC-AE and
+    CURL: the paper's ``sac_ae`` and ``curl``), else the row's own name (a reference row: none of the paper's)."""
+    from training.methods import METHODS
+
+    m = METHODS.get(method)
+    return (m.paper_row or m.name) if m is not None else method
+
+
 @lru_cache(maxsize=1)
 def paper_tables() -> dict:
     """The paper's tables (``paper_numbers.yaml``), read and checked once."""

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from sumo_bev.csvio import read_csv
 
-from .paper_numbers import paper_tables
+from .paper_numbers import paper_row, paper_tables
 from .pipeline.plan import agent_finished, curve_dir, dataset_size_methods, finished_units, plan, read_units
 from .pipeline.profiles import load_profile, profile_names
 from .protocol import gif_name
@@ -58,7 +58,7 @@ def side_by_side(summary: dict, scenario: str, methods, references, vehicles, me
             + " | ".join(f"sumo-bev {v}" for v in vs) + " |")
     out = [head, "|---|" + "---|" * (2 * len(vs))]
     for m in list(methods) + list(references):
-        p = paper.get(m, {})
+        p = paper.get(paper_row(m), {})
         cells = [f"{p[v][0]:g} ± {p[v][1]:g}" if v in p else "–" for v in vs]
         cells += [_cell(summary.get((m, v)), metric) for v in vs]
         out.append(f"| {m} | " + " | ".join(cells) + " |")
@@ -71,11 +71,11 @@ def orderings(summary: dict, scenario: str, methods, vehicles, metric: str) -> l
     better_low = metric != "success_pct"
     out = []
     for v in vehicles:
-        both = [m for m in methods if v in paper.get(m, {}) and (m, v) in summary]
+        both = [m for m in methods if v in paper.get(paper_row(m), {}) and (m, v) in summary]
         if len(both) < 2:
             continue
         ours = {m: float(summary[(m, v)][f"{metric}_mean"]) for m in both}
-        theirs = {m: paper[m][v][0] for m in both}
+        theirs = {m: paper[paper_row(m)][v][0] for m in both}
         rank = lambda d: sorted(d, key=lambda m: d[m] if better_low else -d[m])  # noqa: E731
         a, b = rank(theirs), rank(ours)
         same = "the same order" if a == b else (f"the same best ({a[0]})" if a[0] == b[0] else "a different best")

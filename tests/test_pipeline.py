@@ -127,7 +127,7 @@ def test_profile_files_are_validated_with_named_errors(tmp_path):
         write_yaml({**good, **change}, tmp_path / "p.yaml")
         with pytest.raises(ConfigError, match=rf"p\.yaml.*{field_name}"):
             load_profile(tmp_path / "p.yaml")
-    with pytest.raises(ConfigError, match="unknown profile 'nope': choose one of cpu, demo, paper"):
+    with pytest.raises(ConfigError, match="unknown profile 'nope': choose one of baselines, cpu, demo, paper"):
         load_profile("nope")
 
 
@@ -145,6 +145,15 @@ def test_the_papers_numbers_are_data_checked_against_the_method_registry(tmp_pat
     (tmp_path / "n.yaml").write_text("roundabout:\n  crash_pct:\n    ours: {10: [1]}\n")
     with pytest.raises(ConfigError, match=r"ours\.10: expected a vehicle count and \[mean, std\]"):
         load_paper_numbers(tmp_path / "n.yaml")
+    # the continuous SAC-AE and CURL sit beside the paper's rows of those methods (their papers run them so)
+    from evaluation.paper_numbers import paper_row
+    from evaluation.report import side_by_side
+
+    assert [paper_row(m) for m in ("sac_ae_continuous", "curl_continuous", "curl", "ours", "rule")] == [
+        "sac_ae", "curl", "curl", "ours", "rule"]
+    rows = side_by_side({}, "roundabout", ["curl_continuous"], ["rule"], [10, 50, 100], "success_pct")
+    assert rows[2].startswith("| curl_continuous | 60.4 ± 2.9 | 45 ± 1.7 | 48 ± 3 | not run yet")
+    assert rows[3].startswith("| rule | – | – | – |")
 
 
 TINY = tiny_profile()

@@ -45,6 +45,9 @@ class Method:
     controls: tuple[str, ...] = ("full", "speed")
     """The env control modes (sumo_bev.config.CONTROLS) its agent acts in: the discrete ones, or ('accel',) for a
     continuous-action agent; a run with another ``control`` is refused at config validation."""
+    paper_row: str = ""
+    """The paper's table row this method is compared with when it is not its own name (the continuous variants:
+    the paper's SAC-AE and CURL); empty: its own name (or none, for a method the paper does not have)."""
 
     @property
     def agent_config(self) -> type:
@@ -105,10 +108,10 @@ METHODS: dict[str, Method] = {m.name: m for m in (
            "CURL (Laskin et al. 2020): discrete SAC on random crops, encoder trained by the critic and InfoNCE"),
     Method("sac_ae_continuous", Pixels(learned_by="critic loss + RAE reconstruction"), SACAEContinuousAgent,
            PixelReplay, "SAC-AE as its authors run it: continuous SAC on control 'accel' (one longitudinal command), "
-           "encoder trained by the critic and a regularised auto-encoder", controls=("accel",)),
+           "encoder trained by the critic and a regularised auto-encoder", controls=("accel",), paper_row="sac_ae"),
     Method("curl_continuous", Pixels(learned_by="critic loss + contrastive InfoNCE on random crops"),
            CURLContinuousAgent, PixelReplay, "CURL as its authors run it: continuous SAC on control 'accel' on random "
-           "crops, encoder trained by the critic and InfoNCE", controls=("accel",)),
+           "crops, encoder trained by the critic and InfoNCE", controls=("accel",), paper_row="curl"),
 )}
 
 DEFAULT_METHOD = "ours"
