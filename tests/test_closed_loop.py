@@ -303,7 +303,8 @@ def _shipped():
 def test_shipped_models_are_there_and_small():
     pols = _shipped()
     found = {(p.parents[2].name, p.parents[1].name) for p in pols}
-    assert {("intersection5", "ours"), ("intersection5", "dqn_rec"), ("roundabout", "ours"), ("roundabout", "dqn_rec")} <= found
+    assert {("intersection5", "ours"), ("intersection5", "dqn_rec"), ("roundabout", "ours"), ("roundabout", "dqn_rec"),
+            ("roundabout", "sac_ae_continuous"), ("roundabout", "curl_continuous")} <= found
     total = sum(f.stat().st_size for f in MODELS.rglob("*") if f.is_file())
     assert total <= 40 * 2**20, f"models/ holds {total / 2**20:.1f} MB"
     for p in pols:
@@ -312,6 +313,7 @@ def test_shipped_models_are_there_and_small():
 
 def test_shipped_models_load_and_act(monkeypatch, tmp_path):
     from evaluation.policies import load_policy
+    from training.policy_file import read_policy_file
 
     monkeypatch.chdir(tmp_path)  # the encoder path is found relative to the policy file, not the working directory
     env = None
@@ -321,6 +323,12 @@ def test_shipped_models_load_and_act(monkeypatch, tmp_path):
         env = sumo_bev.make("intersection5", vehicles=10, aggressive=0.5, control="speed", **SHORT)
         obs, _ = env.reset(seed=2**30)
         for p in _shipped():
+            if read_policy_file(p)["control"] == "accel":  # the continuous SAC-AE and CURL: one float command
+                pol = load_policy(p, control="accel")
+                a = pol.act(np.stack([obs, obs]))
+                assert a.shape == (2, 1) and a.dtype == np.float32 and np.all(np.abs(a) <= 1) and a[0] == a[1]
+                assert pol.method in ("sac_ae_continuous", "curl_continuous") and pol.rep.state_dim == obs.size  # pixels
+                continue
             pol = load_policy(p, control="speed")
             a = pol.act(np.stack([obs, obs]))
             assert a.shape == (2,) and a.dtype == np.int64 and 0 <= a.min() and a.max() < 3 and a[0] == a[1]
