@@ -326,7 +326,8 @@ def test_shipped_models_load_and_act(monkeypatch, tmp_path):
             if read_policy_file(p)["control"] == "accel":  # the continuous SAC-AE and CURL: one float command
                 pol = load_policy(p, control="accel")
                 a = pol.act(np.stack([obs, obs]))
-                assert a.shape == (2, 1) and a.dtype == np.float32 and np.all(np.abs(a) <= 1) and a[0] == a[1]
+                assert a.shape == (2, 1) and a.dtype == np.float32 and np.all(np.abs(a) <= 1)
+                assert np.allclose(a[0], a[1], atol=1e-5)  # the same frame twice (rows of a batch may round apart)
                 assert pol.method in ("sac_ae_continuous", "curl_continuous") and pol.rep.state_dim == obs.size  # pixels
                 continue
             pol = load_policy(p, control="speed")
