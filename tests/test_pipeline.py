@@ -437,5 +437,8 @@ def test_a_published_copy_keeps_records_and_figures_lists_the_model_files_and_re
     assert f"| `rl/intersection5/ours/seed0/policy.pt` | {policy.stat().st_size} | `{hashlib.sha256(policy.read_bytes()).hexdigest()[:16]}" in listed
     # the copy holds what the plan needs to call every unit finished (without the model files)
     assert {u.key for u in plan(prof, pub) if is_done(u, binaries=False)} == {u.key for u in plan(prof, root)} - {"dataset"}
+    res = publish(root, tmp_path / "pub2", exclude=["eval/*/tables.md"])
+    assert "eval/intersection5/tables.md" in res["left_out"] and not (tmp_path / "pub2" / "eval" / "intersection5" / "tables.md").exists()
+    assert (tmp_path / "pub2" / "eval" / "intersection5" / "results.csv").is_file()
     assert publish_main(["--root", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")]) == 2
     assert publish_main(["--root", str(root), "--out", str(root / "inside")]) == 2

@@ -13,6 +13,7 @@ regenerated file can be told from the original. Every file is written atomically
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import hashlib
 import sys
 from pathlib import Path
@@ -30,9 +31,12 @@ def _skipped(rel: Path) -> bool:
     return any(part in SKIPPED_DIRS for part in rel.parts[:-1])
 
 
-def publish(root, out, max_gif_bytes: int = 1_000_000) -> dict:
-    """Copy the publishable files of the run in ``root`` to ``out`` (module docstring); returns
-    {'copied': n, 'models': [(relative path, bytes, sha256)], 'left_out': [relative paths of too-large GIFs]}."""
+def publish(root, out, max_gif_bytes: int = 1_000_000, exclude=()) -> dict:
+    """Copy the publishable files of the run in ``root`` to ``out`` (module docstring), but those whose path relative
+    to ``root`` matches one of the ``exclude`` globs (e.g. ``eval/recordings_*/gifs/rule_*``); returns
+    {'copied': n, 'models': [(relative path, bytes, sha256)], 'left_out': [relative paths of too-large or excluded
+    GIFs and figures]}. Rebuild the copy's report afterwards (python -m evaluation.report --root OUT) so that it
+    links only what is there."""
     root, out = Path(root), Path(out)
     if not (root / "profile.yaml").is_file():
         raise FileNotFoundError(f"{root}: not a pipeline run (no profile.yaml)")
@@ -47,7 +51,8 @@ def publish(root, out, max_gif_bytes: int = 1_000_000) -> dict:
             continue
         if path.suffix not in KEPT_SUFFIXES or _skipped(rel) or path.name.endswith(".lock"):
             continue
-        if path.suffix == ".gif" and path.stat().st_size > max_gif_bytes:
+        if (path.suffix == ".gif" and path.stat().st_size > max_gif_bytes) or any(
+                fnmatch.fnmatch(rel.as_posix(), g) for g in exclude):
             left_out.append(rel.as_posix())
             continue
         write_bytes(out / rel, path.read_bytes())
@@ -59,7 +64,8 @@ def publish(root, out, max_gif_bytes: int = 1_000_000) -> dict:
              "|---|---|---|"]
     lines += [f"| `{rel}` | {size} | `{digest[:16]}…` |" for rel, size, digest in models]
     if left_out:
-        lines += ["", f"GIFs over {max_gif_bytes} bytes, also left out: " + ", ".join(f"`{r}`" for r in left_out)]
+        lines += ["", f"Also left out (GIFs over {max_gif_bytes} bytes, or excluded when published): "
+                  + ", ".join(f"`{r}`" for r in left_out)]
     write_text(out / "checkpoints.md", "\n".join(lines) + "\n")
     return {"copied": copied + 1, "models": models, "left_out": left_out}
 
@@ -69,14 +75,16 @@ def main(argv=None) -> int:
     ap.add_argument("--root", required=True, help="the pipeline run (its --root)")
     ap.add_argument("--out", required=True, help="the published copy (created or updated)")
     ap.add_argument("--max-gif-bytes", type=int, default=1_000_000, help="larger GIFs are left out (default 1 MB)")
+    ap.add_argument("--exclude", action="append", default=[], metavar="GLOB",
+                    help="leave out the files whose path under --root matches (repeatable), e.g. 'figures/*_reward*'")
     a = ap.parse_args(argv)
     try:
-        res = publish(a.root, a.out, a.max_gif_bytes)
+        res = publish(a.root, a.out, a.max_gif_bytes, a.exclude)
     except (OSError, ValueError) as e:  # OSError: FileNotFoundError, the atomic writer's OutputError
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"{res['copied']} files in {a.out}; {len(res['models'])} model files left out (listed in checkpoints.md)"
-          + (f"; {len(res['left_out'])} GIFs over the size limit left out" if res["left_out"] else ""))
+          + (f"; {len(res['left_out'])} GIFs or figures left out (too large or excluded)" if res["left_out"] else ""))
     return 0
 
 
