@@ -49,6 +49,7 @@ not_in_nav: |
   /results/**/tables.md
   /results/**/*_tables.md
   /results/**/paired.md
+  /results/**/paired_with_cpu.md
   /results/vae/vae_heads.md
 
 # Files left out of the built site: checkpoints (none are tracked under docs/, tests/test_repo_size.py
@@ -83,10 +84,13 @@ nav:
       - What do the VAE heads learn?: results/vae-heads.md
       - "ours_aff: reading the gaps from the BEV": results/ours-aff.md
       - "Why the discrete SAC-AE and CURL stop driving": results/sac-collapse/README.md
+      - "SAC-AE and CURL as their authors run them": results/pixel-baselines.md
       - Generated reports:
           - The CPU run's report: results/reproduce/cpu/README.md
           - Its checkpoints (not in the repository): results/reproduce/cpu/checkpoints.md
           - Diagnostics: results/reproduce/cpu/diagnostics/README.md
+          - The baselines run's report: results/reproduce/baselines/README.md
+          - Its checkpoints (not in the repository): results/reproduce/baselines/checkpoints.md
       - Lab notes (archive):
           - Notes archive: results/notes.md
           - Agents: results/agents/README.md
