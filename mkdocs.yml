@@ -50,6 +50,7 @@ not_in_nav: |
   /results/**/*_tables.md
   /results/**/paired.md
   /results/**/paired_with_cpu.md
+  /results/**/paired_across.md
   /results/vae/vae_heads.md
 
 # Files left out of the built site: checkpoints (none are tracked under docs/, tests/test_repo_size.py

@@ -24,6 +24,7 @@ def test_an_experiment_imports_and_shows_its_help(script):
     assert "usage:" in r.stdout
 
 
-def test_the_shell_experiment_parses():
-    r = subprocess.run(["bash", "-n", str(ROOT / "experiments" / "curves_headway.sh")], capture_output=True, text=True)
+@pytest.mark.parametrize("script", sorted((ROOT / "experiments").glob("*.sh")), ids=lambda p: p.name)
+def test_the_shell_experiments_parse(script):
+    r = subprocess.run(["bash", "-n", str(script)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
