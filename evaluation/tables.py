@@ -15,7 +15,7 @@ import numpy as np
 
 from sumo_bev.config import EnvConfig
 
-from .protocol import REFERENCES, eval_seed
+from .protocol import PROTOCOL_KEYS, REFERENCES, eval_seed
 
 # metric, title, better ('min' | 'max' | None), decimals
 METRICS = [
@@ -471,7 +471,7 @@ def folder_paired(folder) -> list[dict]:
     return paired_differences(episodes, cfg["scenario"], default_pairs(cfg, methods))
 
 
-ACROSS_KEYS = ("scenario", "episodes", "aggressive", "env", "seeds", "seeds_as_runs")
+ACROSS_KEYS = tuple(k for k in PROTOCOL_KEYS if k != "control")
 """What two evaluation folders must share for their rows to be paired seed by seed (:func:`paired_across`): the
 protocol (evaluation.protocol.PROTOCOL_KEYS) but the table's control, which only the reference rows follow."""
 
@@ -487,26 +487,25 @@ def paired_across(folders, pairs) -> list[dict]:
     from sumo_bev.csvio import read_csv
 
     pairs = [parse_pair(p) for p in pairs]
-    by_scenario: dict[str, tuple[dict, Path, dict]] = {}
-    out = []
-    merged: dict[str, dict] = {}
+    first: dict[str, tuple[dict, Path]] = {}  # scenario -> the first folder's config and path
+    merged: dict[str, dict] = {}  # scenario -> {(method, vehicles, seed): episode row}
     for f in map(Path, folders):
         if not (f / "config.json").is_file():
             raise FileNotFoundError(f"{f}: no config.json (not an evaluation folder)")
         cfg = json.loads((f / "config.json").read_text())
-        first = by_scenario.setdefault(cfg["scenario"], (cfg, f, {}))
-        diff = [k for k in ACROSS_KEYS if json.dumps(first[0].get(k), sort_keys=True) != json.dumps(cfg.get(k), sort_keys=True)]
+        cfg0, f0 = first.setdefault(cfg["scenario"], (cfg, f))
+        diff = [k for k in ACROSS_KEYS if json.dumps(cfg0.get(k), sort_keys=True) != json.dumps(cfg.get(k), sort_keys=True)]
         if diff:
-            raise ValueError(f"{f} and {first[1]} were evaluated with other settings ({', '.join(diff)}): their rows "
+            raise ValueError(f"{f} and {f0} were evaluated with other settings ({', '.join(diff)}): their rows "
                              f"cannot be paired seed by seed")
         rows = merged.setdefault(cfg["scenario"], {})
         for r in read_csv(f / "episodes.csv"):
             key = (r["method"], r["vehicles"], r["seed"])
-            same = ("run", "success", "crash", "steps")
-            if key in rows and any(rows[key][k] != r[k] for k in same):
+            if key in rows and any(rows[key][k] != r[k] for k in ("run", "success", "crash", "steps")):
                 raise ValueError(f"row {r['method']!r} is in {f} and another folder with other episodes "
                                  f"({r['vehicles']} vehicles, seed {r['seed']}): give it another label")
             rows.setdefault(key, r)
+    out = []
     for scenario, rows in merged.items():
         out += paired_differences(list(rows.values()), scenario, pairs)
     return out

@@ -36,8 +36,7 @@ def export_run(run: Path, out: Path) -> dict:
     """Export one run directory; returns {'policy': path, 'vae': path or None (a pixel method), 'selected': whether
     the policy is the one chosen on validation seeds}."""
     from training.methods import get as get_method
-    from training.policy_file import find_encoder, read_policy_file
-    from training.representations import heads_name
+    from training.policy_file import read_policy_file
 
     run, out = Path(run), Path(out)
     selected = (run / "policy_selected.pt").is_file() and (run / "selection.json").is_file()
@@ -48,13 +47,23 @@ def export_run(run: Path, out: Path) -> dict:
     dst = out / scenario / method / run.name
     ck = torch_load(pol_path, "policy checkpoint")
     ck["exported_from"] = str(pol_path)
-    names = ("config.yaml", "summary.json", "episodes.csv") + (("selection.json",) if selected else ())
-    if get_method(method).representation.kind != "frozen_vae":  # a pixel method: its encoder is in the policy
-        torch_save(ck, dst / "policy.pt", "policy file")
-        for name in names:
-            _copy(run / name, dst / name)
-        return {"policy": str(dst / "policy.pt"), "vae": None, "selected": selected}
-    heads = heads_name(get_method(method).representation.heads)
+    # a frozen-VAE policy names its exported VAE; a pixel method's encoder is in the policy itself
+    vae = _export_vae(meta, pol_path, out) if get_method(method).representation.kind == "frozen_vae" else None
+    if vae is not None:
+        ck["encoder"] = vae.as_posix()  # relative to the folder holding OUT (found above the policy)
+    torch_save(ck, dst / "policy.pt", "policy file")
+    for name in ("config.yaml", "summary.json", "episodes.csv") + (("selection.json",) if selected else ()):
+        _copy(run / name, dst / name)
+    return {"policy": str(dst / "policy.pt"), "vae": None if vae is None else str(vae), "selected": selected}
+
+
+def _export_vae(meta: dict, pol_path: Path, out: Path) -> Path:
+    """Copy the VAE a frozen-VAE policy reads to OUT/vae/<heads>[-<hash>]/ (once); returns its vae.pt path."""
+    from training.methods import get as get_method
+    from training.policy_file import find_encoder
+    from training.representations import heads_name
+
+    heads = heads_name(get_method(meta["method"]).representation.heads)
     enc = find_encoder(Path(meta["encoder"]), pol_path)
     if not enc.is_file():
         raise FileNotFoundError(f"{pol_path}: its encoder {meta['encoder']} is not there")
@@ -66,11 +75,7 @@ def export_run(run: Path, out: Path) -> dict:
         copy_verified(enc, vae_dir / "vae.pt", "VAE checkpoint")  # with its sidecar vae.pt.sha256
     for name in ("config.yaml", "summary.json"):
         _copy(enc.parent / name, vae_dir / name)
-    ck["encoder"] = (vae_dir / "vae.pt").as_posix()  # relative to the folder holding OUT (found above the policy)
-    torch_save(ck, dst / "policy.pt", "policy file")
-    for name in names:
-        _copy(run / name, dst / name)
-    return {"policy": str(dst / "policy.pt"), "vae": str(vae_dir / "vae.pt"), "selected": selected}
+    return vae_dir / "vae.pt"
 
 
 def main(argv=None) -> int:
