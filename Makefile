@@ -48,6 +48,7 @@ help:
 	@echo "make generalise [METHOD=...]  - intersection5 agents on intersection4 (paper Table IV)"
 	@echo "make curves   - learning curves of every run under runs/rl"
 	@echo "make reproduce [PROFILE=cpu|paper ROOT=runs/PROFILE JOBS=]  - the paper's experiments end to end, resumable"
+	@echo "  PROFILE=budget: the budget study (ours, dqn_rec, ours_aff at 45 k / 90 k / 180 k decisions; runs/budget/budget.md)"
 	@echo "  dataset, train-rl, evaluate, generalise and reproduce take EXECUTOR=local|ray [RAY_ADDRESS=host:port]:"
 	@echo "  local (default) runs here without Ray; ray runs on the cluster at RAY_ADDRESS, else on a Ray started here"
 

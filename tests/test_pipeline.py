@@ -127,7 +127,7 @@ def test_profile_files_are_validated_with_named_errors(tmp_path):
         write_yaml({**good, **change}, tmp_path / "p.yaml")
         with pytest.raises(ConfigError, match=rf"p\.yaml.*{field_name}"):
             load_profile(tmp_path / "p.yaml")
-    with pytest.raises(ConfigError, match="unknown profile 'nope': choose one of baselines, cpu, demo, paper"):
+    with pytest.raises(ConfigError, match="unknown profile 'nope': choose one of baselines, budget, cpu, demo, paper"):
         load_profile("nope")
 
 

@@ -42,7 +42,17 @@ def main(argv=None) -> int:
         root = Path(a.root or f"runs/{prof.name}")
         if a.unit:  # a child of the scheduler: the profile the parent wrote (it may be a custom one)
             prof = load_profile(root / "profile.yaml")
-        if a.unit or a.plan:
+        if prof.budgets and not a.unit:  # the budget study: one pipeline per budget (evaluation.pipeline.budget)
+            from .budget import budget_dir, budget_profile, run_study
+
+            if a.plan:
+                for b in prof.budgets:
+                    for u in plan(budget_profile(prof, b, root), root / budget_dir(b), a.device):
+                        print(f"{'done' if is_done(u) else 'todo'}  {budget_dir(b)}/{u.key}"
+                              + (f"  (needs {', '.join(u.deps)})" if u.deps else ""))
+                return 0
+            outputs = run_study(prof, root, a.device, a.jobs, a.only, executor=a.executor, ray_address=a.ray_address)
+        elif a.unit or a.plan:
             units = plan(prof, root, a.device)
             if a.plan:
                 for u in units:
@@ -59,7 +69,8 @@ def main(argv=None) -> int:
                 return 3
             print(f"[unit {unit.key}] done: {json.dumps(info, default=str)[:400]}", flush=True)
             return 0
-        outputs = run(prof, root, a.device, a.jobs, a.only, executor=a.executor, ray_address=a.ray_address)
+        else:
+            outputs = run(prof, root, a.device, a.jobs, a.only, executor=a.executor, ray_address=a.ray_address)
     except (ValueError, FileNotFoundError, ExecutorError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -96,13 +96,17 @@ def plan(profile: Profile, root, device: str = "auto") -> list[Unit]:
     for name, share in profile.fractions.items():
         heads = _fraction_heads(profile)
         vaes[_vae_name(heads, name)] = {"heads": list(heads), "fraction": float(share)}
-    # the dataset, when a VAE or the latent figures need it (a profile of pixel methods alone has none)
+    # the dataset, when a VAE to train or the latent figures need it (a profile of pixel methods alone has none)
     units = ([Unit("dataset", "dataset", {"out": str(root / "data"), "config": {**profile.dataset, "frames": profile.frames},
                                           "workers": profile.workers}, slots=max(1, profile.workers))]
-             if vaes or profile.latent_figures else [])
+             if (vaes and not profile.vae_from) or profile.latent_figures else [])
     table_vaes = {_vae_name(h) for h in vae_heads(profile.table_methods)}
     later_vaes = []  # the VAEs only the ablations need start after the tables' agents
     for name, v in vaes.items():
+        if profile.vae_from:  # finished VAEs copied in (Profile.vae_from)
+            units.append(Unit(f"vae/{name}", "vae_copy", {"src": str(Path(profile.vae_from) / name),
+                                                         "out": str(root / "vae" / name)}))
+            continue
         over = {**profile.vae_overrides, "heads": v["heads"], "data": str(root / "data"), "device": device,
                 "fraction": v["fraction"], "progress": False}
         if profile.vae_max_steps:
@@ -244,7 +248,7 @@ def is_done(unit: Unit, binaries: bool = True) -> bool:
     if unit.kind == "dataset":
         mp = out / "manifest.json"
         return mp.is_file() and int(json.loads(mp.read_text()).get("frames", 0)) >= int(a["config"]["frames"])
-    if unit.kind == "vae":
+    if unit.kind in ("vae", "vae_copy"):
         return (not binaries or (out / "vae.pt").is_file()) and (out / "summary.json").is_file()
     if unit.kind == "rl":
         return (not binaries or (out / "policy.pt").is_file()) and agent_finished(out, a["config"]["total_steps"])

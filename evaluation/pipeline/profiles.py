@@ -91,6 +91,15 @@ class Profile:
     """EnvConfig overrides of every evaluation (on top of what the policies were trained with)."""
     latent_figures: bool = True
     """Paper Fig. 9 (latent violins and traversals) of the full-head VAE."""
+    budgets: list[int] = field(default_factory=list)
+    """The budget study (:mod:`evaluation.pipeline.budget`): agent decisions per run, one pipeline root
+    ``<root>/b<k>k`` each, whose ``rl_steps`` is the budget and whose curriculum stages are scaled by budget /
+    ``rl_steps`` (the same shape); the reference rows run in the first budget's tables only. Empty: one run of
+    ``rl_steps``."""
+    vae_from: str = ""
+    """A folder of finished VAEs (``<heads>/vae.pt`` and ``summary.json``, e.g. ``models/vae``) copied into the
+    root's ``vae/`` instead of building the dataset and training them; with ``budgets``, the first budget's
+    VAEs serve every budget when it is empty."""
     description: str = ""
     """What this profile cuts from the paper's protocol, and why (copied into the report)."""
 
@@ -107,6 +116,10 @@ class Profile:
             need(not unknown, where, key, f"unknown method(s) {unknown} (known: {', '.join(METHODS)})")
         need(self.snapshots >= 0 and self.select_episodes >= 1, where, "snapshots/select_episodes",
              "snapshots must be >= 0 and select_episodes >= 1")
+        need(all(isinstance(b, int) and b > 0 for b in self.budgets) and len(set(self.budgets)) == len(self.budgets),
+             where, "budgets", f"expected distinct positive decision counts, got {self.budgets}")
+        need(not (self.vae_from and self.fractions), where, "vae_from",
+             "the dataset-size ablation trains its own VAEs: leave vae_from empty with fractions")
         need(bool(self.fraction_method) or not (self.fractions or self.fraction_baselines), where, "fraction_method",
              "names the method trained on each of `fractions`' VAEs: set it with `fractions`")
 

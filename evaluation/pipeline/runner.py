@@ -56,6 +56,27 @@ def _run_vae(a: dict):
     return summary.get("val", {})
 
 
+VAE_FILES = ("vae.pt", "summary.json", "config.yaml")
+"""What a ``vae_copy`` unit copies of a finished VAE's folder (``config.yaml`` when it has one)."""
+
+
+def _run_vae_copy(a: dict):
+    import shutil
+
+    src, out = Path(a["src"]), Path(a["out"])
+    missing = [f for f in VAE_FILES[:2] if not (src / f).is_file()]
+    if missing:
+        raise FileNotFoundError(f"profile field vae_from: {src} has no {' or '.join(missing)} (a finished VAE's folder "
+                                f"holds vae.pt and summary.json)")
+    out.mkdir(parents=True, exist_ok=True)
+    for f in VAE_FILES:
+        if (src / f).is_file():
+            tmp = out / f".{f}.tmp"
+            shutil.copyfile(src / f, tmp)
+            os.replace(tmp, out / f)  # summary.json, the done marker, after vae.pt
+    return {"from": str(src)}
+
+
 def _run_rl(a: dict):
     from training.loop import train
     from training.train import make_config
