@@ -68,7 +68,8 @@ def test_a_tiny_study_trains_every_budget_on_one_vae_and_tables_them_against_bud
     assert all(is_done(u) for u in plan(first, root / "b60")) and all(is_done(u) for u in plan(second, root / "b120"))
     # the second budget built no dataset and copied the first one's VAE
     assert not (root / "b120" / "data").exists()
-    assert (root / "b120" / "vae" / "rec" / "vae.pt").read_bytes() == (root / "b60" / "vae" / "rec" / "vae.pt").read_bytes()
+    for f in ("vae.pt", "vae.pt.sha256", "summary.json"):  # the checksum too: the agents load it verified
+        assert (root / "b120" / "vae" / "rec" / f).read_bytes() == (root / "b60" / "vae" / "rec" / f).read_bytes()
     cfg = json.loads((root / "b120" / "rl" / "intersection5" / "dqn_rec" / "seed0" / "summary.json").read_text())
     assert cfg["steps"] == 120
     resolved = (root / "b120" / "rl" / "intersection5" / "dqn_rec" / "seed0" / "config.yaml").read_text()

@@ -56,8 +56,8 @@ def _run_vae(a: dict):
     return summary.get("val", {})
 
 
-VAE_FILES = ("vae.pt", "summary.json", "config.yaml")
-"""What a ``vae_copy`` unit copies of a finished VAE's folder (``config.yaml`` when it has one)."""
+VAE_FILES = ("vae.pt", "summary.json", "vae.pt.sha256", "config.yaml")
+"""What a ``vae_copy`` unit copies of a finished VAE's folder (the checksum and ``config.yaml`` when it has them)."""
 
 
 def _run_vae_copy(a: dict):
@@ -69,11 +69,11 @@ def _run_vae_copy(a: dict):
         raise FileNotFoundError(f"profile field vae_from: {src} has no {' or '.join(missing)} (a finished VAE's folder "
                                 f"holds vae.pt and summary.json)")
     out.mkdir(parents=True, exist_ok=True)
-    for f in VAE_FILES:
+    for f in VAE_FILES[2:] + VAE_FILES[:2]:  # summary.json, the done marker, last
         if (src / f).is_file():
             tmp = out / f".{f}.tmp"
             shutil.copyfile(src / f, tmp)
-            os.replace(tmp, out / f)  # summary.json, the done marker, after vae.pt
+            os.replace(tmp, out / f)
     return {"from": str(src)}
 
 
