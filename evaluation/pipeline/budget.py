@@ -218,7 +218,7 @@ def render_study(profile: Profile, root, rows: list[dict], walls: list[dict]) ->
                   "machine time, not elapsed time).", "",
                   "| budget | agents | agents' training (min) | per agent (min) | selections (min) | evaluations (min) |",
                   "|---|---|---|---|---|---|"]
-        for w in walls:
+        for w in (w for w in walls if w["agents"]):
             mins = lambda s: f"{float(s) / 60:.1f}" if s != "" else "–"  # noqa: E731
             lines.append(f"| {budget_label(w['budget'])} | {w['agents']} | {mins(w['agent_wall_s'])} | "
                          f"{mins(w['agent_wall_s_mean'])} | {mins(w['select_wall_s'])} | {mins(w['eval_wall_s'])} |")
@@ -258,8 +258,7 @@ def plot_study(profile: Profile, rows: list[dict], path) -> bool:
                 y = np.array([float(r[m + "_mean"]) for r in rs])
                 s = np.array([float(r[m + "_std"]) for r in rs])
                 c = colours[k % len(colours)]
-                ax.plot(x, y, "o-", color=c, label=method)
-                ax.fill_between(x, y - s, y + s, color=c, alpha=0.15)
+                ax.errorbar(x, y, yerr=s, fmt="o-", color=c, capsize=3, label=method)
                 paper = rs[0][paper_col[m]]
                 if paper != "":
                     ax.axhline(float(paper), color=c, ls="--", lw=1)
