@@ -254,7 +254,7 @@ def plot_study(profile: Profile, rows: list[dict], path) -> bool:
                              and r["scenario"] == scenario), key=lambda r: int(r["budget"]))
                 if not rs:
                     continue
-                x = [int(r["budget"]) for r in rs]
+                x = [int(r["budget"]) * 2 ** (0.05 * (k - (len(profile.table_methods) - 1) / 2)) for r in rs]  # apart
                 y = np.array([float(r[m + "_mean"]) for r in rs])
                 s = np.array([float(r[m + "_std"]) for r in rs])
                 c = colours[k % len(colours)]
@@ -270,6 +270,7 @@ def plot_study(profile: Profile, rows: list[dict], path) -> bool:
                     ax.annotate(ref, (1.0, float(r[m + "_mean"])), xycoords=("axes fraction", "data"), fontsize=7,
                                 color="0.4", ha="right", va="bottom")
             ax.set_xscale("log", base=2)
+            ax.set_xlim(min(profile.budgets) / 1.3, max(profile.budgets) * 1.3)
             ax.set_xticks(profile.budgets, [budget_label(b).replace(" ", "") for b in profile.budgets])
             ax.set_ylim(-3, 103)
             ax.grid(alpha=0.3)
