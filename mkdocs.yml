@@ -86,12 +86,16 @@ nav:
       - "ours_aff: reading the gaps from the BEV": results/ours-aff.md
       - "Why the discrete SAC-AE and CURL stop driving": results/sac-collapse/README.md
       - "SAC-AE and CURL as their authors run them": results/pixel-baselines.md
+      - What a bigger budget buys: results/budget.md
       - Generated reports:
           - The CPU run's report: results/reproduce/cpu/README.md
           - Its checkpoints (not in the repository): results/reproduce/cpu/checkpoints.md
           - Diagnostics: results/reproduce/cpu/diagnostics/README.md
           - The baselines run's report: results/reproduce/baselines/README.md
           - Its checkpoints (not in the repository): results/reproduce/baselines/checkpoints.md
+          - The budget study's tables: results/budget/budget.md
+          - "Its 45 k budget's report": results/budget/b45k/README.md
+          - Its checkpoints (not in the repository): results/budget/checkpoints.md
       - Lab notes (archive):
           - Notes archive: results/notes.md
           - Agents: results/agents/README.md

@@ -8,7 +8,7 @@ run's plan (:mod:`evaluation.pipeline.plan`: which units there are, which have f
 finished files (summaries, ``units.csv``, training logs, recordings); it runs nothing, and needs no
 model file (a published copy of a run, without its dataset and ``.pt`` files, gives the same report).
 
-    python -m evaluation.report --profile cpu --root docs/results/reproduce/cpu
+    python -m evaluation.report --root docs/results/reproduce/cpu       # the profile the run wrote (profile.yaml)
 """
 from __future__ import annotations
 
@@ -289,10 +289,15 @@ def write_report(profile, root, when: float | None = None, commit: str | None = 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m evaluation.report", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--profile", choices=profile_names(), default="cpu")
+    ap.add_argument("--profile", default=None, metavar="NAME|FILE",
+                    help=f"a shipped profile ({', '.join(profile_names())}) or a profile YAML file (default: the "
+                         "profile the run wrote, ROOT/profile.yaml)")
     ap.add_argument("--root", required=True)
     a = ap.parse_args(argv)
-    print(write_report(load_profile(a.profile), a.root))
+    written = Path(a.root) / "profile.yaml"
+    if a.profile is None and not written.is_file():
+        ap.error(f"{written} not found: name the run's profile with --profile")
+    print(write_report(load_profile(a.profile or written), a.root))
     return 0
 
 

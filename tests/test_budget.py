@@ -93,3 +93,19 @@ def test_a_tiny_study_trains_every_budget_on_one_vae_and_tables_them_against_bud
     assert load_profile(root / "profile.yaml") == prof
     write_yaml(to_dict(prof), tmp_path / "p.yaml")
     assert write_study(load_profile(tmp_path / "p.yaml"), root)["study_rows"] == len(rows)
+
+
+def test_the_report_command_reads_the_profile_the_run_wrote(tmp_path, capsys):
+    """`python -m evaluation.report --root R` rebuilds R's report with R/profile.yaml (a budget's run, a custom
+    profile), not with a shipped profile that has other scenarios; without that file it says to name one."""
+    from evaluation.report import main
+
+    prof = budget_profile(load_profile("budget"), 90000, tmp_path)
+    write_yaml(to_dict(prof), tmp_path / "b90k" / "profile.yaml")
+    assert main(["--root", str(tmp_path / "b90k")]) == 0
+    report = (tmp_path / "b90k" / "README.md").read_text()
+    assert "profile `budget-b90k`" in report and "90,000 decisions per agent" in report
+    assert "eval/roundabout" not in report and "eval/generalise" not in report
+    with pytest.raises(SystemExit):
+        main(["--root", str(tmp_path / "nothing")])
+    assert "profile.yaml not found: name the run's profile with --profile" in capsys.readouterr().err
