@@ -159,6 +159,8 @@ def render_study(profile: Profile, root, rows: list[dict], walls: list[dict]) ->
     wall time of every budget."""
     from sumo_bev.csvio import read_csv
 
+    from evaluation.paper_numbers import paper_row, paper_tables
+
     vehicles = list(profile.eval_vehicles)
     lines = [f"# Budget study ({profile.name})", "", profile.description, "",
              f"Budgets: {', '.join(budget_label(b) for b in profile.budgets)} decisions; mean ± std over the runs "
@@ -166,7 +168,6 @@ def render_study(profile: Profile, root, rows: list[dict], walls: list[dict]) ->
              "folders: " + ", ".join(f"`{budget_dir(b)}/`" for b in profile.budgets) + ".", ""]
     titles = {"success_pct": "Success %", "crash_pct": "Crash %", "red_light_pct": "Red-light passing %",
               "timeout_pct": "Timeout %"}
-    paper_col = {"success_pct": "paper_success", "crash_pct": "paper_crash", "red_light_pct": "paper_red_light"}
     for scenario in profile.scenarios:
         sr = [r for r in rows if r["scenario"] == scenario]
         if not sr:
@@ -180,15 +181,10 @@ def render_study(profile: Profile, root, rows: list[dict], walls: list[dict]) ->
                     if any((method, b, v) in by for v in vehicles):
                         lines.append(f"| {method} | {budget_label(b)} | " + " | ".join(
                             _cell(by[(method, b, v)], m) if (method, b, v) in by else "–" for v in vehicles) + " |")
-                paper = [by.get((method, b, v), {}).get(paper_col.get(m, ""), "") for b in profile.budgets
-                         for v in vehicles]
-                if m in paper_col and any(p != "" for p in paper):
-                    cells = []
-                    for v in vehicles:
-                        p = next((by[(method, b, v)][paper_col[m]] for b in profile.budgets
-                                  if (method, b, v) in by and by[(method, b, v)][paper_col[m]] != ""), "")
-                        cells.append("–" if p == "" else f"{float(p):.1f}")
-                    lines.append(f"| {method} (paper, CARLA) | – | " + " | ".join(cells) + " |")
+                paper = paper_tables().get((scenario, m), {}).get(paper_row(method), {})
+                if paper:
+                    lines.append(f"| {method} (paper, CARLA) | – | " + " | ".join(
+                        f"{paper[v][0]:.1f}" if v in paper else "–" for v in vehicles) + " |")
             for ref in profile.references:
                 if any((ref, 0, v) in by for v in vehicles):
                     lines.append(f"| {ref} (reference) | – | " + " | ".join(
