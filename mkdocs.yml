@@ -95,6 +95,7 @@ nav:
           - Its checkpoints (not in the repository): results/reproduce/baselines/checkpoints.md
           - The budget study's tables: results/budget/budget.md
           - "Its 45 k budget's report": results/budget/b45k/README.md
+          - "Its 90 k budget's report": results/budget/b90k/README.md
           - Its checkpoints (not in the repository): results/budget/checkpoints.md
       - Lab notes (archive):
           - Notes archive: results/notes.md

@@ -1,7 +1,8 @@
 """A clone stays small: checkpoints live only under models/, docs/ holds text, CSV and figures.
 
 Rules (on the files git tracks, as a clone gets them): no tracked file outside ``models/`` over 2 MiB, no
-checkpoint (``.pt``) outside ``models/``, no GIF in ``docs/`` over 1 MB, and ``docs/`` under 17 MB in all (15 MB until the baselines run was published, 2026-12-24).
+checkpoint (``.pt``) outside ``models/``, no GIF in ``docs/`` over 1 MB, and ``docs/`` under 18 MB in all (15 MB until the baselines run was published, 17 MB until the budget study was,
+both 2026-12-24).
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 FILE_LIMIT = 2 * 2**20
 GIF_LIMIT = 1_000_000
-DOCS_LIMIT = 17_000_000
+DOCS_LIMIT = 18_000_000
 
 
 def _tracked() -> list[Path]:
@@ -38,7 +39,7 @@ def test_no_big_file_and_no_checkpoint_outside_models():
     assert not ckpts, "checkpoints belong under models/:\n" + "\n".join(ckpts)
 
 
-def test_docs_are_text_csv_and_figures_within_17_mb():
+def test_docs_are_text_csv_and_figures_within_18_mb():
     docs = [p for p in _tracked() if p.parts[0] == "docs"]
     gifs = [f"{p} ({_size(p) / 1e6:.2f} MB)" for p in docs if p.suffix == ".gif" and _size(p) > GIF_LIMIT]
     assert not gifs, "GIFs in docs/ over 1 MB:\n" + "\n".join(gifs)

@@ -99,8 +99,8 @@ def run_study(profile: Profile, root, device: str = "auto", jobs: int | None = N
 
 
 def study_rows(profile: Profile, root) -> list[dict]:
-    """One row per scenario x table row x budget x vehicle count that a budget's tables hold (mean and population
-    std over the runs), with the paper's numbers for the method (``budget`` 0: a reference row)."""
+    """One row per scenario x table row x budget x vehicle count that a budget's tables hold with all its runs (mean
+    and population std over the runs), with the paper's numbers for the method (``budget`` 0: a reference row)."""
     from sumo_bev.csvio import read_csv
 
     from evaluation.paper_numbers import paper_row, paper_tables
@@ -117,6 +117,8 @@ def study_rows(profile: Profile, root) -> list[dict]:
             for r in read_csv(res):
                 groups.setdefault((r["method"], int(r["vehicles"])), []).append(r)
             for (method, v), rs in groups.items():
+                if len(rs) < profile.eval_runs:
+                    continue  # a cell whose evaluation is still running
                 ref = method not in profile.table_methods
                 row = {"scenario": scenario, "method": method, "budget": 0 if ref else budget, "vehicles": v,
                        "runs": len(rs), "episodes_per_run": int(rs[0]["episodes"])}
