@@ -227,8 +227,8 @@ def render_study(profile: Profile, root, rows: list[dict], walls: list[dict]) ->
 
 def plot_study(profile: Profile, rows: list[dict], path) -> bool:
     """``budget.png``: success, crash and red-light rate (rows) against budget (log axis) at each vehicle count
-    (columns); one line per method with its spread over runs, the paper's number dashed at the right edge, the
-    reference rows dotted. False when there is nothing to draw."""
+    (columns); one line per method with its spread over runs, the paper's number dashed in the method's colour, the
+    reference rows grey. False when there is nothing to draw."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -264,9 +264,8 @@ def plot_study(profile: Profile, rows: list[dict], path) -> bool:
                 r = next((r for r in rows if r["method"] == ref and int(r["vehicles"]) == v
                           and r["scenario"] == scenario), None)
                 if r is not None:
-                    ax.axhline(float(r[m + "_mean"]), color="0.5", ls=":", lw=1)
-                    ax.annotate(ref, (1.0, float(r[m + "_mean"])), xycoords=("axes fraction", "data"), fontsize=7,
-                                color="0.4", ha="right", va="bottom")
+                    ax.axhline(float(r[m + "_mean"]), color="0.5", lw=1, label=f"{ref} (reference)",
+                               ls=(":", "-.", (0, (1, 4)), (0, (5, 3)))[k % 4])
             ax.set_xscale("log", base=2)
             ax.set_xlim(min(profile.budgets) / 1.3, max(profile.budgets) * 1.3)
             ax.set_xticks(profile.budgets, [budget_label(b).replace(" ", "") for b in profile.budgets])
@@ -278,8 +277,9 @@ def plot_study(profile: Profile, rows: list[dict], path) -> bool:
                 ax.set_ylabel(m.replace("_pct", " %").replace("_", " "))
             if i == len(metrics) - 1:
                 ax.set_xlabel("budget (decisions)")
-    axes[0][0].legend(fontsize=8, loc="best")
-    fig.suptitle("mean ± std over runs; dashed: the paper (CARLA); dotted: reference drivers", fontsize=9)
+    axes[0][0].legend(fontsize=7, loc="best")
+    fig.suptitle("mean ± std over runs; dashed, in a method's colour: the paper (CARLA); grey: reference drivers",
+                 fontsize=9)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(path).with_suffix(".tmp.png")
