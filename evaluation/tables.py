@@ -395,7 +395,8 @@ def paired_differences(episodes: list[dict], scenario: str, pairs: list[tuple[st
     return out
 
 
-def _ci(row: dict, metric: str, suffix: str = "") -> str:
+def ci_text(row: dict, metric: str, suffix: str = "") -> str:
+    """A paired row's 95 % interval of ``metric`` as the tables write it: ``[lo, hi]``, `` *`` when it excludes 0."""
     lo, hi = float(row[f"{metric}_lo{suffix}"]), float(row[f"{metric}_hi{suffix}"])
     mark = "" if lo <= 0 <= hi else " *"
     return f"[{lo:+.1f}, {hi:+.1f}]{mark}"
@@ -417,8 +418,8 @@ def render_paired(rows: list[dict], scenario: str, heading: str = "##") -> list[
            "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['a']} − {r['b']} | {r['vehicles']} | {r['seeds']} | {float(r['success_diff']):+.1f} | "
-                   f"{_ci(r, 'success')} | {_ci(r, 'success', '_episodes')} | {float(r['crash_diff']):+.1f} | "
-                   f"{_ci(r, 'crash')} | {_ci(r, 'crash', '_episodes')} |")
+                   f"{ci_text(r, 'success')} | {ci_text(r, 'success', '_episodes')} | {float(r['crash_diff']):+.1f} | "
+                   f"{ci_text(r, 'crash')} | {ci_text(r, 'crash', '_episodes')} |")
     out.append("")
     return out
 

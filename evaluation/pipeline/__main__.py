@@ -15,6 +15,11 @@ from .profiles import load_profile, profile_names
 from .runner import UnitBusy, _exit_on_sigterm, run, run_unit
 
 
+def _print_plan(units, prefix: str = "") -> None:
+    for u in units:
+        print(f"{'done' if is_done(u) else 'todo'}  {prefix}{u.key}" + (f"  (needs {', '.join(u.deps)})" if u.deps else ""))
+
+
 def main(argv=None) -> int:
     import signal
 
@@ -47,16 +52,13 @@ def main(argv=None) -> int:
 
             if a.plan:
                 for b in prof.budgets:
-                    for u in plan(budget_profile(prof, b, root), root / budget_dir(b), a.device):
-                        print(f"{'done' if is_done(u) else 'todo'}  {budget_dir(b)}/{u.key}"
-                              + (f"  (needs {', '.join(u.deps)})" if u.deps else ""))
+                    _print_plan(plan(budget_profile(prof, b, root), root / budget_dir(b), a.device), f"{budget_dir(b)}/")
                 return 0
             outputs = run_study(prof, root, a.device, a.jobs, a.only, executor=a.executor, ray_address=a.ray_address)
         elif a.unit or a.plan:
             units = plan(prof, root, a.device)
             if a.plan:
-                for u in units:
-                    print(f"{'done' if is_done(u) else 'todo'}  {u.key}" + (f"  (needs {', '.join(u.deps)})" if u.deps else ""))
+                _print_plan(units)
                 return 0
             unit = {u.key: u for u in units}.get(a.unit)
             if unit is None:

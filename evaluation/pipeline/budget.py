@@ -99,8 +99,9 @@ def run_study(profile: Profile, root, device: str = "auto", jobs: int | None = N
 
 
 def study_rows(profile: Profile, root) -> list[dict]:
-    """One row per scenario x table row x budget x vehicle count that a budget's tables hold with all its runs (mean
-    and population std over the runs), with the paper's numbers for the method (``budget`` 0: a reference row)."""
+    """One row per scenario x table row x budget x vehicle count that a budget's tables hold with all its runs (their
+    ``summary.csv``: mean and population std over the runs), with the paper's numbers for the method (``budget`` 0:
+    a reference row)."""
     from sumo_bev.csvio import read_csv
 
     from evaluation.paper_numbers import paper_row, paper_tables
@@ -110,21 +111,17 @@ def study_rows(profile: Profile, root) -> list[dict]:
     rows = []
     for budget in profile.budgets:
         for scenario in profile.scenarios:
-            res = Path(root) / budget_dir(budget) / "eval" / scenario / "results.csv"
-            if not res.is_file():
+            summary = Path(root) / budget_dir(budget) / "eval" / scenario / "summary.csv"
+            if not summary.is_file():
                 continue
-            groups: dict = {}
-            for r in read_csv(res):
-                groups.setdefault((r["method"], int(r["vehicles"])), []).append(r)
-            for (method, v), rs in groups.items():
-                if len(rs) < profile.eval_runs:
+            for r in read_csv(summary):
+                if int(r["runs"]) < profile.eval_runs:
                     continue  # a cell whose evaluation is still running
-                ref = method not in profile.table_methods
-                row = {"scenario": scenario, "method": method, "budget": 0 if ref else budget, "vehicles": v,
-                       "runs": len(rs), "episodes_per_run": int(rs[0]["episodes"])}
-                for m in STUDY_METRICS:
-                    x = np.array([float(r[m]) for r in rs])
-                    row[f"{m}_mean"], row[f"{m}_std"] = float(x.mean()), float(x.std())
+                method, v = r["method"], int(r["vehicles"])
+                row = {"scenario": scenario, "method": method, "vehicles": v, "runs": int(r["runs"]),
+                       "budget": budget if method in profile.table_methods else 0,
+                       "episodes_per_run": int(r["episodes_per_run"]),
+                       **{f"{m}_{k}": float(r[f"{m}_{k}"]) for m in STUDY_METRICS for k in ("mean", "std")}}
                 for m, col in (("success_pct", "paper_success"), ("crash_pct", "paper_crash"),
                                ("red_light_pct", "paper_red_light")):
                     cell = paper.get((scenario, m), {}).get(paper_row(method), {}).get(v)
@@ -162,6 +159,7 @@ def render_study(profile: Profile, root, rows: list[dict], walls: list[dict]) ->
     from sumo_bev.csvio import read_csv
 
     from evaluation.paper_numbers import paper_row, paper_tables
+    from evaluation.tables import ci_text
 
     vehicles = list(profile.eval_vehicles)
     lines = [f"# Budget study ({profile.name})", "", profile.description, "",
@@ -204,11 +202,9 @@ def render_study(profile: Profile, root, rows: list[dict], walls: list[dict]) ->
                       "interval that excludes 0.", "",
                       "| budget | cars | seeds | success Δ | 95 % CI | crash Δ | 95 % CI |", "|---|---|---|---|---|---|---|"]
             for r in paired:
-                ci = lambda k: (f"[{float(r[k + '_lo']):+.1f}, {float(r[k + '_hi']):+.1f}]"  # noqa: E731
-                                + ("" if float(r[k + "_lo"]) <= 0 <= float(r[k + "_hi"]) else " *"))
                 lines.append(f"| {budget_label(int(r['budget']))} | {r['vehicles']} | {r['seeds']} | "
-                             f"{float(r['success_diff']):+.1f} | {ci('success')} | {float(r['crash_diff']):+.1f} | "
-                             f"{ci('crash')} |")
+                             f"{float(r['success_diff']):+.1f} | {ci_text(r, 'success')} | "
+                             f"{float(r['crash_diff']):+.1f} | {ci_text(r, 'crash')} |")
             lines.append("")
     if walls:
         lines += ["## Wall time", "",

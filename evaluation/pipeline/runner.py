@@ -56,20 +56,21 @@ def _run_vae(a: dict):
     return summary.get("val", {})
 
 
-VAE_FILES = ("vae.pt", "summary.json", "vae.pt.sha256", "config.yaml")
-"""What a ``vae_copy`` unit copies of a finished VAE's folder (the checksum and ``config.yaml`` when it has them)."""
+VAE_FILES = ("vae.pt.sha256", "config.yaml", "vae.pt", "summary.json")
+"""What a ``vae_copy`` unit copies of a finished VAE's folder, in this order (``summary.json``, the done marker, last);
+the first two only when the folder has them."""
 
 
 def _run_vae_copy(a: dict):
     import shutil
 
     src, out = Path(a["src"]), Path(a["out"])
-    missing = [f for f in VAE_FILES[:2] if not (src / f).is_file()]
+    missing = [f for f in VAE_FILES[2:] if not (src / f).is_file()]
     if missing:
         raise FileNotFoundError(f"profile field vae_from: {src} has no {' or '.join(missing)} (a finished VAE's folder "
                                 f"holds vae.pt and summary.json)")
     out.mkdir(parents=True, exist_ok=True)
-    for f in VAE_FILES[2:] + VAE_FILES[:2]:  # summary.json, the done marker, last
+    for f in VAE_FILES:
         if (src / f).is_file():
             tmp = out / f".{f}.tmp"
             shutil.copyfile(src / f, tmp)
