@@ -442,3 +442,25 @@ def test_a_published_copy_keeps_records_and_figures_lists_the_model_files_and_re
     assert (tmp_path / "pub2" / "eval" / "intersection5" / "results.csv").is_file()
     assert publish_main(["--root", str(tmp_path / "nothing"), "--out", str(tmp_path / "x")]) == 2
     assert publish_main(["--root", str(root), "--out", str(root / "inside")]) == 2
+    # a run restored from its published copy (no model files), with one more unit run: publishing it again keeps the
+    # copied units' model rows and left-out files, and lists the new unit's model file with its own digest
+    import shutil
+
+    restored = tmp_path / "restored"
+    shutil.copytree(pub, restored)
+    extra = restored / "rl" / "intersection5" / "ours" / "seed9" / "policy.pt"
+    extra.parent.mkdir(parents=True)
+    extra.write_bytes(b"new unit")
+    res = publish(restored, tmp_path / "pub3")
+    relisted = (tmp_path / "pub3" / "checkpoints.md").read_text()
+    old_rows = [line for line in listed.splitlines() if line.startswith("| `")]
+    assert old_rows and all(line in relisted for line in old_rows)
+    assert f"| `rl/intersection5/ours/seed9/policy.pt` | 8 | `{hashlib.sha256(b'new unit').hexdigest()[:16]}" in relisted
+    assert res["models"] == [("rl/intersection5/ours/seed9/policy.pt", 8, hashlib.sha256(b"new unit").hexdigest())]
+    assert res["left_out"] == ["eval/intersection5/big.gif"] and "`eval/intersection5/big.gif`" in relisted
+    # a model file the run holds again is listed with its new digest, not the copied row
+    policy_rel = "rl/intersection5/ours/seed0/policy.pt"
+    (restored / policy_rel).write_bytes(b"retrained")
+    publish(restored, tmp_path / "pub4")
+    rows4 = [line for line in (tmp_path / "pub4" / "checkpoints.md").read_text().splitlines() if f"`{policy_rel}`" in line]
+    assert rows4 == [f"| `{policy_rel}` | 9 | `{hashlib.sha256(b'retrained').hexdigest()[:16]}…` |"]

@@ -9,6 +9,11 @@ sidecars: they belong under ``models/``), TensorBoard logs (``tb/``), the datase
 ``locks/`` and ``logs/``, snapshots, replay buffers, and any GIF over ``max_gif_bytes`` (the repository's limit is
 1 MB). ``checkpoints.md`` in the copy lists every model file left out, with its size and SHA-256, so a
 regenerated file can be told from the original. Every file is written atomically; publishing again updates the copy.
+
+A run restored from its published copy (to run more of it: e.g. one more budget of a budget study) has no model
+files of the units it copied in. Publishing it again keeps the rows of the earlier ``checkpoints.md`` (the run's own
+copy of it, else the one in ``--out``) for every model file the run does not hold, and the earlier list of files
+left out for every such file it does not hold, so the listing still covers every unit of the run.
 """
 from __future__ import annotations
 
@@ -35,7 +40,7 @@ def publish(root, out, max_gif_bytes: int = 1_000_000, exclude=()) -> dict:
     """Copy the publishable files of the run in ``root`` to ``out`` (module docstring), but those whose path relative
     to ``root`` matches one of the ``exclude`` globs (e.g. ``eval/recordings_*/gifs/rule_*``); returns
     {'copied': n, 'models': [(relative path, bytes, sha256)], 'left_out': [relative paths of too-large or excluded
-    GIFs and figures]}. Rebuild the copy's report afterwards (python -m evaluation.report --root OUT) so that it
+    GIFs and figures, and those of an earlier listing the run does not hold (module docstring)]}. Rebuild the copy's report afterwards (python -m evaluation.report --root OUT) so that it
     links only what is there."""
     root, out = Path(root), Path(out)
     if not (root / "profile.yaml").is_file():
@@ -62,12 +67,36 @@ def publish(root, out, max_gif_bytes: int = 1_000_000, exclude=()) -> dict:
              "torch's CPU kernels are not bit-reproducible across machines and thread counts, so a regenerated file need",
              "not match these digests byte for byte.", "", "| file | bytes | SHA-256 (first 16 hex digits) |",
              "|---|---|---|"]
-    lines += [f"| `{rel}` | {size} | `{digest[:16]}…` |" for rel, size, digest in models]
+    rows = {rel: f"| `{rel}` | {size} | `{digest[:16]}…` |" for rel, size, digest in models}
+    earlier_rows, earlier_left_out = _earlier_listing(root, out)
+    for rel, line in earlier_rows.items():  # units copied in from a published copy: their files are not in root
+        if rel not in rows and not (root / rel).exists():
+            rows[rel] = line
+    lines += [rows[rel] for rel in sorted(rows)]
+    left_out += [rel for rel in earlier_left_out if rel not in left_out and not (root / rel).exists()]
+    left_out.sort()
     if left_out:
         lines += ["", f"Also left out (GIFs over {max_gif_bytes} bytes, or excluded when published): "
                   + ", ".join(f"`{r}`" for r in left_out)]
     write_text(out / "checkpoints.md", "\n".join(lines) + "\n")
     return {"copied": copied + 1, "models": models, "left_out": left_out}
+
+
+def _earlier_listing(root: Path, out: Path) -> tuple[dict[str, str], list[str]]:
+    """The model-file rows ({relative path: table line}) and the left-out files of the ``checkpoints.md`` an earlier
+    publish wrote: the run's own copy of it (a run restored from its published copy), else the one in ``out``."""
+    for listing in (root / "checkpoints.md", out / "checkpoints.md"):
+        if listing.is_file():
+            break
+    else:
+        return {}, []
+    rows, left_out = {}, []
+    for line in listing.read_text().splitlines():
+        if line.startswith("| `"):
+            rows[line.split("`")[1]] = line
+        elif line.startswith("Also left out"):
+            left_out = line.split(":", 1)[1].split("`")[1::2]
+    return rows, left_out
 
 
 def main(argv=None) -> int:
