@@ -40,8 +40,8 @@ def publish(root, out, max_gif_bytes: int = 1_000_000, exclude=()) -> dict:
     """Copy the publishable files of the run in ``root`` to ``out`` (module docstring), but those whose path relative
     to ``root`` matches one of the ``exclude`` globs (e.g. ``eval/recordings_*/gifs/rule_*``); returns
     {'copied': n, 'models': [(relative path, bytes, sha256)], 'left_out': [relative paths of too-large or excluded
-    GIFs and figures, and those of an earlier listing the run does not hold (module docstring)]}. Rebuild the copy's report afterwards (python -m evaluation.report --root OUT) so that it
-    links only what is there."""
+    GIFs and figures, and those of an earlier listing that the run does not hold (module docstring)]}. Rebuild the
+    copy's report afterwards (python -m evaluation.report --root OUT) so that it links only what is there."""
     root, out = Path(root), Path(out)
     if not (root / "profile.yaml").is_file():
         raise FileNotFoundError(f"{root}: not a pipeline run (no profile.yaml)")
