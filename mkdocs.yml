@@ -96,6 +96,7 @@ nav:
           - The budget study's tables: results/budget/budget.md
           - "Its 45 k budget's report": results/budget/b45k/README.md
           - "Its 90 k budget's report": results/budget/b90k/README.md
+          - "Its 180 k budget's report": results/budget/b180k/README.md
           - Its checkpoints (not in the repository): results/budget/checkpoints.md
       - Lab notes (archive):
           - Notes archive: results/notes.md
