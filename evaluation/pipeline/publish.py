@@ -69,11 +69,10 @@ def publish(root, out, max_gif_bytes: int = 1_000_000, exclude=()) -> dict:
              "|---|---|---|"]
     rows = {rel: f"| `{rel}` | {size} | `{digest[:16]}…` |" for rel, size, digest in models}
     earlier_rows, earlier_left_out = _earlier_listing(root, out)
-    for rel, line in earlier_rows.items():  # units copied in from a published copy: their files are not in root
-        if rel not in rows and not (root / rel).exists():
-            rows[rel] = line
+    # units copied in from a published copy: their files are not in root (a file in root was listed afresh above)
+    rows.update({rel: line for rel, line in earlier_rows.items() if not (root / rel).exists()})
     lines += [rows[rel] for rel in sorted(rows)]
-    left_out += [rel for rel in earlier_left_out if rel not in left_out and not (root / rel).exists()]
+    left_out += [rel for rel in earlier_left_out if not (root / rel).exists()]
     left_out.sort()
     if left_out:
         lines += ["", f"Also left out (GIFs over {max_gif_bytes} bytes, or excluded when published): "
